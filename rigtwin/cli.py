@@ -16,6 +16,11 @@ COMMANDS = {
     "emulate": "cmd_emulate",
     "simulate": "cmd_simulate",
     "run": "cmd_run",
+    "process": "cmd_process",
+    "evaluate": "cmd_evaluate",
+    "fit": "cmd_fit",
+    "study": "cmd_study",
+    "validate": "cmd_validate",
 }
 
 
