@@ -1,0 +1,101 @@
+"""BTF_DIR input/output and the evaluation's geometric figures on synthetic cameras."""
+import numpy as np
+import pytest
+
+from pipeline.btf_io import (direction_from_theta_phi_deg, parse_texture_name, read_exr, read_manifest,
+                             texture_name, write_exr, write_manifest)
+from pipeline.evaluate import camera_from_world, registration_error, rotation_error_deg
+from pipeline.grid import TexelGrid, holder_grid
+from twin.errors import RigTwinError
+
+
+def test_texture_name_round_trip():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        l, v = rng.normal(size=3), rng.normal(size=3)
+        l[2], v[2] = abs(l[2]), abs(v[2])
+        l, v = l / np.linalg.norm(l), v / np.linalg.norm(v)
+        name = texture_name(12, l, v)
+        p = parse_texture_name(name)
+        assert p["id"] == 12
+        # names carry 0.1 deg: the directions come back within 0.05 deg per angle, i.e. within
+        # 0.1 deg of arc (0.0018 rad)
+        back = direction_from_theta_phi_deg(p["theta_l_deg"], p["phi_l_deg"])
+        assert np.degrees(np.arccos(np.clip(back @ l, -1, 1))) < 0.1
+    with pytest.raises(RigTwinError, match="not a BTF texture name"):
+        parse_texture_name("c12_foo")
+
+
+def test_exr_round_trip_and_errors(tmp_path):
+    rng = np.random.default_rng(0)
+    a = rng.random((6, 9, 3)).astype(np.float32)
+    write_exr(tmp_path / "a.exr", a)
+    assert np.array_equal(read_exr(tmp_path / "a.exr"), a)  # float32 is stored exactly
+    h = rng.random((6, 9)).astype(np.float32)
+    write_exr(tmp_path / "h.exr", h, half=True)
+    back = read_exr(tmp_path / "h.exr")
+    assert back.dtype == np.float16 and np.allclose(back, h, rtol=1e-3)  # half: 11-bit mantissa
+    (tmp_path / "bad.exr").write_bytes(b"not an exr")
+    with pytest.raises(RigTwinError, match="bad.exr"):
+        read_exr(tmp_path / "bad.exr")
+    with pytest.raises(RigTwinError, match="no BTF manifest"):
+        read_manifest(tmp_path)
+    write_manifest(tmp_path, {"grid": {}, "configurations": []})
+    assert read_manifest(tmp_path)["configurations"] == []
+    assert not list(tmp_path.glob(".*tmp*"))  # atomic writes leave no temporary files
+
+
+def test_holder_grid_windows_tile_the_aperture(rig):
+    from twin.scene import load_scene
+
+    g = holder_grid(rig, load_scene())
+    assert g.shape == (512, 512) and g.spacing == pytest.approx(0.05 / 256)
+    cover = np.zeros(g.shape, int)
+    for i in range(4):
+        cover[g.sample_window(i)] += 1
+    assert (cover == 1).all()
+    assert TexelGrid.from_dict(g.to_dict()) == g
+
+
+def _camera(el_deg, f=3000.0):
+    """A camera 0.9 m from the holder centre at elevation el, looking at it (OpenCV axes)."""
+    el = np.radians(el_deg)
+    C = 0.9 * np.array([np.cos(el), 0.0, np.sin(el)])
+    z = -C / np.linalg.norm(C)
+    x = np.cross([0, 0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R_cw = np.stack([x, y, z])
+    K = np.array([[f, 0, 500.0], [0, f, 400.0], [0, 0, 1]])
+    return K, np.zeros(5), R_cw, -R_cw @ C
+
+
+def test_registration_error_zero_and_known_shift():
+    g = TexelGrid(-0.01, -0.01, 0.0002, 100, 100)
+    mask = np.ones(g.shape, bool)
+    cam = _camera(60)
+    e = registration_error(g, None, None, cam, cam, mask)
+    assert e.max() < 1e-9
+    # the estimated camera shifted by one texel spacing along x (camera and scene move together):
+    # every texel's sample lands one texel away
+    K, d, R, t = cam
+    shifted = (K, d, R, t + R @ np.array([-g.spacing, 0, 0]))
+    e = registration_error(g, None, None, shifted, cam, mask)
+    assert np.allclose(e, 1.0, atol=0.02)  # 2 %: the Jacobian is taken by central differences
+    # a heightfield ignored (planar) at a 30 deg view: a point h texels up is displaced by about
+    # h / tan(30 deg) texels along the view's azimuth
+    h = np.full(g.shape, 2.0)
+    cam30 = _camera(30)
+    e = registration_error(g, None, h, cam30, cam30, mask)
+    assert np.median(e) == pytest.approx(2.0 / np.tan(np.radians(30)), rel=0.03)  # perspective: 3 %
+
+
+def test_pose_conversions():
+    import cv2
+
+    K, d, R, t = _camera(45)
+    rvec, _ = cv2.Rodrigues(R)
+    R2, C = camera_from_world(rvec.ravel(), t)
+    assert np.allclose(R2, R) and np.allclose(C, 0.9 * np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4)]))
+    Rz = cv2.Rodrigues(np.array([0, 0, np.radians(0.3)]))[0]
+    assert rotation_error_deg(Rz @ R, R) == pytest.approx(0.3, abs=1e-9)
