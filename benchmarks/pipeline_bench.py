@@ -1,0 +1,137 @@
+"""Pipeline benchmark (issue 5, item 11).
+
+HDR part (``bench_hdr``): a 10-shot exposure stack at full resolution (8688 x 5792, or
+``--scale`` for a smaller frame) is drawn with the sensor model from a radiance ramp spanning
+the bracket's dynamic range (so every shot has clipped, mid-range and near-black pixels), written
+as DNGs to a temporary folder, then timed twice over the same files (page cache warm for both):
+- read-and-sum: rawpy decodes each DNG and its raw pixels are added into a float32 accumulator
+  (the least any merge must do);
+- merge: ``pipeline.hdr.merge_stack`` on the paths (reads each file, subtracts black, the
+  noise-optimal update; one shot in memory at a time).
+The ratio merge / read-and-sum is printed (target: within 3x), wall and CPU seconds, best of
+``--repeats``. Shots are drawn one at a time, so memory stays at a few frames.
+
+The dask part (speed-up of per-configuration processing with 2 workers) is added separately by
+the orchestrator as ``bench_dask``.
+
+Run: .venv/bin/python benchmarks/pipeline_bench.py [--scale 1] [--shots 10] [--repeats 2]
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import tempfile
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+
+def _radiance_ramp(sensor, rows: int, lo: float = 1e-4, hi: float = 300.0) -> np.ndarray:
+    """(rows, W, 3) grey radiance (W m^-2 sr^-1), log-spaced along the columns from lo to hi;
+    rows repeat (the stack is drawn in bands of rows to bound memory)."""
+    ramp = np.geomspace(lo, hi, sensor.width_px)
+    return np.broadcast_to(ramp[None, :, None], (rows, sensor.width_px, 3))
+
+
+def make_stack(out_dir, scale: float = 1.0, n_shots: int = 10, iso: float = 100.0, seed: int = 0,
+               band_rows: int = 512) -> list:
+    """Write an n-shot bracket (1/250 s ... 15 s, geometric) of the radiance ramp as DNGs; returns
+    the paths. Each shot is drawn in bands of rows (memory: one shot plus one band)."""
+    from twin.dng import write_dng
+    from twin.rig import load_rig
+    from twin.sensor import SensorModel
+
+    rig = load_rig()
+    sensor = SensorModel.from_rig(rig, iso=iso, scale=scale)
+    times = np.geomspace(0.004, 15.0, n_shots)
+    rng = np.random.default_rng(seed)
+    paths = []
+    for k, t in enumerate(times):
+        shot = np.empty((sensor.height_px, sensor.width_px), np.uint16)
+        for r0 in range(0, sensor.height_px, band_rows):
+            r1 = min(r0 + band_rows, sensor.height_px)
+            shot[r0:r1] = sensor.shoot(_radiance_ramp(sensor, r1 - r0), float(t), iso, rng)
+        paths.append(write_dng(Path(out_dir) / f"bench_primary_{k}.dng", shot, sensor, exposure_s=float(t), iso=iso,
+                               meta={"kind": "primary"}))
+        del shot
+    return paths
+
+
+def read_and_sum(paths) -> np.ndarray:
+    """Decode each raw with rawpy and add its pixels into one float32 accumulator."""
+    import rawpy
+
+    acc = None
+    for p in paths:
+        with rawpy.imread(str(p)) as r:
+            raw = r.raw_image_visible
+            if acc is None:
+                acc = np.zeros(raw.shape, np.float32)
+            acc += raw
+    return acc
+
+
+def _timed(fn, repeats: int):
+    wall = cpu = float("inf")
+    out = None
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return out, wall, cpu
+
+
+def bench_hdr(scale: float = 1.0, n_shots: int = 10, repeats: int = 2, method: str = "granados_2010",
+              workdir=None, seed: int = 0) -> dict:
+    """Time the HDR merge of an n-shot stack against read-and-sum of the same DNGs (module
+    docstring). Returns seconds (wall and CPU, best of ``repeats``), ratios, frame size and the
+    merge's clipped/black pixel counts."""
+    from pipeline.hdr import merge_stack, noise_from_rig
+    from twin.rig import load_rig
+
+    tmp = Path(tempfile.mkdtemp(prefix="pipeline_bench_", dir=workdir))
+    try:
+        t0 = time.perf_counter()
+        paths = make_stack(tmp, scale=scale, n_shots=n_shots, seed=seed)
+        t_make = time.perf_counter() - t0
+        noise = noise_from_rig(load_rig(), iso=100.0, scale=scale)
+        read_and_sum(paths)  # warm the page cache and the decoder
+        _, rs_wall, rs_cpu = _timed(lambda: read_and_sum(paths), repeats)
+        hdr, m_wall, m_cpu = _timed(lambda: merge_stack(paths, noise, method=method), repeats)
+        h, w = hdr.value.shape
+        return {"scale": scale, "width": w, "height": h, "shots": n_shots, "method": method,
+                "make_stack_s": t_make, "read_and_sum_s": rs_wall, "read_and_sum_cpu_s": rs_cpu,
+                "merge_s": m_wall, "merge_cpu_s": m_cpu, "ratio": m_wall / rs_wall, "cpu_ratio": m_cpu / rs_cpu,
+                "saturated_px": hdr.n_saturated, "black_px": hdr.n_black,
+                "file_mb": sum(p.stat().st_size for p in paths) / 1e6}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def print_hdr(r: dict):
+    print(f"HDR merge ({r['method']}), {r['shots']} shots of {r['width']} x {r['height']} px "
+          f"({r['file_mb']:.0f} MB of DNG), stack drawn and written in {r['make_stack_s']:.1f} s")
+    print(f"  read-and-sum: {r['read_and_sum_s']:.2f} s wall, {r['read_and_sum_cpu_s']:.2f} s CPU")
+    print(f"  merge:        {r['merge_s']:.2f} s wall, {r['merge_cpu_s']:.2f} s CPU")
+    print(f"  ratio merge / read-and-sum: {r['ratio']:.2f} wall, {r['cpu_ratio']:.2f} CPU (target < 3)")
+    print(f"  pixels clipped in every shot: {r['saturated_px']}, indistinguishable from black: {r['black_px']}")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scale", default="1", help="frame scale, e.g. 1 or 1/4 (default 1: 8688 x 5792)")
+    p.add_argument("--shots", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--method", default="granados_2010")
+    p.add_argument("--workdir", default=None, help="folder for the temporary DNGs (default: system temp)")
+    a = p.parse_args(argv)
+    r = bench_hdr(scale=float(Fraction(a.scale)), n_shots=a.shots, repeats=a.repeats, method=a.method,
+                  workdir=a.workdir)
+    print_hdr(r)
+    return r
+
+
+if __name__ == "__main__":
+    main()
