@@ -202,13 +202,18 @@ def calibrate_intrinsics(images, pattern=(4, 11), spacing_m: float = 0.012, scal
             "std_K": np.asarray(std_in, float).ravel()[:4].tolist()}
 
 
-def distortion_displacement(K, dist, K_ref, dist_ref, size, n: int = 25) -> float:
+def distortion_displacement(K, dist, K_ref, dist_ref, size, n: int = 25, remove_shift: bool = True,
+                            fraction: float = 1.0) -> float:
     """Largest distance (px) over an n x n grid of the image between the pixels that two camera
-    models give the same ray: compares calibrations without comparing correlated coefficients."""
+    models give the same ray: compares calibrations without comparing correlated coefficients.
+    remove_shift: subtract the mean displacement first (a principal-point shift that a small
+    camera rotation absorbs, i.e. indistinguishable in the extrinsics). fraction: the grid spans
+    this central fraction of the width and height (where the calibration views had data)."""
     import cv2
 
     W, H = size
-    u, v = np.meshgrid(np.linspace(0, W - 1, n), np.linspace(0, H - 1, n))
+    a, b = (1 - fraction) / 2, (1 + fraction) / 2
+    u, v = np.meshgrid(np.linspace(a * (W - 1), b * (W - 1), n), np.linspace(a * (H - 1), b * (H - 1), n))
     uv = np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2).astype(np.float64)
     from twin.optics import undistort_normalized
 
@@ -217,4 +222,7 @@ def distortion_displacement(K, dist, K_ref, dist_ref, size, n: int = 25) -> floa
     xy = undistort_normalized(xd, tuple(np.asarray(dist_ref, float).ravel()[:5]))
     P = np.concatenate([xy.reshape(-1, 2), np.ones((len(uv), 1))], 1)
     p2, _ = cv2.projectPoints(P, np.zeros(3), np.zeros(3), np.asarray(K, float), np.asarray(dist, float))
-    return float(np.max(np.hypot(*(p2.reshape(-1, 2) - uv.reshape(-1, 2)).T)))
+    d = p2.reshape(-1, 2) - uv.reshape(-1, 2)
+    if remove_shift:
+        d = d - d.mean(0)
+    return float(np.max(np.hypot(*d.T)))
