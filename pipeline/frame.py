@@ -233,17 +233,25 @@ def _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, ma
         if s <= 0:
             continue
         u, v = float((wgt * uu).sum() / s) + xa, float((wgt * vv).sum() / s) + ya
+        fitted = False
         if len(c) >= 5:
             (ex, ey), (d1, d2), ang = cv2.fitEllipse(c.astype(np.float32))
-            maj, mnr = max(d1, d2) / 2, min(d1, d2) / 2
             # the half-level contour runs along pixel centres: add half a pixel to the axes
-            maj, mnr = maj + 0.5, mnr + 0.5
+            maj, mnr = max(d1, d2) / 2 + 0.5, min(d1, d2) / 2 + 0.5
+            fitted = mnr >= 2.5
+        if fitted:
             fill = np.zeros(half.shape, np.uint8)
             cv2.ellipse(fill, ((float(ex), float(ey)), (float(d1 + 1), float(d2 + 1)), float(ang)), 1, -1)
             inter = np.logical_and(fill, half).sum()
             iou = inter / max(1, np.logical_or(fill, half).sum())
         else:
-            maj = mnr = math.sqrt(half.sum() / math.pi)
+            # thin or tiny blobs (grazing views): axes from the weighted second moments (a
+            # uniform ellipse has variance a^2 / 4 along its axis a); no fit-quality test
+            wp = np.clip(wgt, 0, None)
+            du, dv = uu + xa - u, vv + ya - v
+            cov = np.array([[np.sum(wp * du * du), np.sum(wp * du * dv)], [np.sum(wp * du * dv), np.sum(wp * dv * dv)]])
+            ev = np.linalg.eigvalsh(cov / max(wp.sum(), 1e-12))
+            maj, mnr = 2 * math.sqrt(max(ev[1], 0)), 2 * math.sqrt(max(ev[0], 0))
             iou = 1.0
         why = ""
         if maj > 1.25 * A + 1.0:
