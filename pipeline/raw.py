@@ -187,7 +187,7 @@ def open_raw(path) -> RawData:
     if pat_idx.shape != (2, 2):
         raise RigTwinError(f"{path}: CFA pattern {pat_idx.shape} is not 2x2 (non-Bayer sensors are not supported)")
     pattern = "".join(desc[i] for i in pat_idx.ravel())
-    if sorted(pattern) != ["B", "G", "G", "R"]:
+    if pattern not in ("RGGB", "BGGR", "GRBG", "GBRG"):
         raise RigTwinError(f"{path}: CFA pattern {pattern!r} is not an RGB Bayer pattern")
     return RawData(raw=raw, black_levels=tuple(float(blacks[i]) for i in pat_idx.ravel()), white_level=white_level,
                    pattern=pattern, exposure_s=exposure_s, iso=iso, sidecar=meta, path=str(path))
@@ -244,7 +244,7 @@ def channel_index(pattern: str, shape) -> np.ndarray:
 
 
 def check_pattern(pattern: str) -> str:
-    if not (isinstance(pattern, str) and len(pattern) == 4 and sorted(pattern) == ["B", "G", "G", "R"]):
+    if pattern not in ("RGGB", "BGGR", "GRBG", "GBRG"):
         raise RigTwinError(f"demosaic: pattern: expected a 2x2 RGB Bayer layout such as 'RGGB', got {pattern!r}")
     return pattern
 
@@ -258,13 +258,14 @@ def _check_cfa(cfa) -> np.ndarray:
 
 _K_RB = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 4
 _K_G = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], np.float32) / 4
+_K_WIDE = np.outer([1, 2, 3, 2, 1], [1, 2, 3, 2, 1]).astype(np.float32) / 9  # fallback around holes
 
 
 def demosaic_bilinear(cfa, pattern: str) -> np.ndarray:
     """Bilinear interpolation of each channel from its own CFA sites, as a normalised
     convolution (sum of weighted valid neighbours / sum of their weights): a pixel keeps its own
-    sample, NaN samples count as missing, and a pixel with no valid neighbour of a channel gets
-    NaN there. Full resolution, (H, W, 3) float32."""
+    sample, NaN samples count as missing (a hole with no valid same-channel sample in its 3x3
+    neighbourhood is filled from the 5x5 one), and a pixel with none there either gets NaN. Full resolution, (H, W, 3) float32."""
     import cv2
 
     cfa = _check_cfa(cfa)
@@ -277,6 +278,10 @@ def demosaic_bilinear(cfa, pattern: str) -> np.ndarray:
         k = _K_G if c == 1 else _K_RB
         num = cv2.filter2D(v, -1, k, borderType=cv2.BORDER_CONSTANT)
         den = cv2.filter2D(m, -1, k, borderType=cv2.BORDER_CONSTANT)
+        hole = den <= 1e-6
+        if hole.any():  # a missing sample with no valid neighbour of its channel in 3x3: widen to 5x5
+            num = np.where(hole, cv2.filter2D(v, -1, _K_WIDE, borderType=cv2.BORDER_CONSTANT), num)
+            den = np.where(hole, cv2.filter2D(m, -1, _K_WIDE, borderType=cv2.BORDER_CONSTANT), den)
         with np.errstate(invalid="ignore", divide="ignore"):
             out[..., c] = np.where(den > 1e-6, num / den, np.nan)
     return out
