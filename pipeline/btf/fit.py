@@ -1,0 +1,205 @@
+"""One front function for ``rigtwin fit``: split, preprocess, fit a model, evaluate it and the
+baselines on the same split, export. Errors are RMS in reflectance units (f cos(theta_l)) over
+all texels and channels unless the key says ``_preprocessed`` (log-whitened domain)."""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from twin import fileio
+from twin.errors import RigTwinError
+
+from . import dataset as D
+from . import interpolate as I
+from . import pca as PC
+
+MODELS = ("pca", "neural", "unified")
+INTERPOLATIONS = ("nearest", "lumigraph", "barycentric", "natural")
+
+
+def rms(a, b) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - b) ** 2)))
+
+
+def _pca_entry(y_train, wh, train, test, W, k, crop):
+    t0, c0 = time.perf_counter(), time.process_time()
+    m = PC.fit_pca(y_train[:, crop], k)
+    m.coeffs = PC.project_pca(m, y_train)
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
+    sizes = PC.pca_sizes(k, train.n_angles, train.n_texels)
+    e = {"rms": rms(D.postprocess(m.reconstruct(), wh), train.values),
+         "rms_preprocessed": rms(m.reconstruct(), y_train),
+         "n_coefficients": sizes["total"], "compression_ratio": sizes["compression_ratio"], "sizes": sizes,
+         "train_time_s": dt, "cpu_time_s": dc}
+    if W is not None:
+        e["rms_heldout_angles"] = rms(D.postprocess(m.at(W), wh), test.values)
+    return m, e
+
+
+def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int = 0, heldout: float = 0.2,
+            train_crop: int | None = 32, config: dict | None = None, pretrained=None, out_dir=None,
+            progress: bool = False, baselines=("pca8", "pca16", "pca32") + INTERPOLATIONS) -> dict:
+    """Fit ``model`` on ``data`` and return the metrics (written to out_dir/metrics.json with the
+    exported model when out_dir is given). Held-out: a seeded ``heldout`` fraction of the
+    configurations, never seen by the fit. Training texels: the centred ``train_crop`` square
+    (None: all); the latent maps are then inferred for every texel (thesis 4.2.3)."""
+    if model not in MODELS:
+        raise RigTwinError(f"unknown model {model!r} (expected one of: {', '.join(MODELS)})")
+    if latent < 1:
+        raise RigTwinError(f"--latent must be >= 1, got {latent}")
+    tr_idx, te_idx = D.split_angles(data.n_angles, heldout, seed)
+    train, test = data.angles(tr_idx), data.angles(te_idx)
+    wh = D.fit_whitening(train.values)
+    y = D.preprocess(train.values, wh)
+    crop = D.crop_texels(data.shape, train_crop)[0] if train_crop else np.arange(data.n_texels)
+    W = I.pair_weights(train.light, train.view, test.light, test.view, "barycentric") if len(te_idx) else None
+    metrics = {"model": model, "latent": latent, "seed": seed, "data": {
+        "name": data.name, "source": data.source, "n_configurations": data.n_angles, "shape": list(data.shape),
+        "n_train_configurations": int(len(tr_idx)), "n_heldout_configurations": int(len(te_idx)),
+        "n_train_texels": int(len(crop)), "log_eps": wh.eps}}
+    base = {}
+    for b in baselines:
+        if b.startswith("pca"):
+            k = int(b[3:])
+            if k <= min(len(crop), 3 * train.n_angles):
+                base[b] = _pca_entry(y, wh, train, test, W, k, crop)[1]
+        elif len(te_idx):
+            Wb = W if b == "barycentric" else I.pair_weights(train.light, train.view, test.light, test.view, b)
+            base[f"interp_{b}"] = {"rms_heldout_angles": rms(I.interpolate(train.values, Wb), test.values),
+                                   "note": "the sampled BTF interpolated, no compression"}
+    metrics["baselines"] = base
+
+    torch_model = None
+    if model == "pca":
+        m, e = _pca_entry(y, wh, train, test, W, latent, crop)
+        metrics.update(e)
+        art = {"kind": "pca", "pca": m}
+    elif model == "neural":
+        from . import neural as N
+
+        N.set_determinism(seed)
+        cfg = N.NeuralConfig(latent=latent, **(config or {}))
+        net = N.NeuralBTF(train.n_angles, cfg)
+        info = net.fit(y, train.light, train.view, crop, seed=seed, progress=progress)
+        z = net.encode(y)
+        yr = net.decode(z, train.light, train.view)
+        sizes = N.neural_sizes(latent, train.n_angles, train.n_texels, cfg.width, cfg.hidden)
+        metrics.update({"rms": rms(D.postprocess(yr, wh), train.values), "rms_preprocessed": rms(yr, y),
+                        "n_coefficients": sizes["total"], "compression_ratio": sizes["compression_ratio"],
+                        "sizes": sizes, "train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"],
+                        "final_loss": info["loss"], "config": asdict(cfg)})
+        if len(te_idx):
+            metrics["rms_heldout_angles"] = rms(D.postprocess(net.decode(z, test.light, test.view), wh), test.values)
+        texel_rest = np.setdiff1d(np.arange(data.n_texels), crop)
+        if len(texel_rest):
+            metrics["rms_untrained_texels"] = rms(D.postprocess(yr[:, texel_rest], D.Whitening(
+                wh.mean[texel_rest], wh.std[texel_rest], wh.eps)), train.values[:, texel_rest])
+        torch_model, lat, mu, sd = net.decoder, z, wh.mean, wh.std
+        art = {"kind": "neural"}
+    else:
+        from . import neural as N
+        from . import unified as U
+
+        N.set_determinism(seed)
+        if pretrained is not None:
+            net = load_unified(pretrained)
+            info = {"train_time_s": 0.0, "cpu_time_s": 0.0, "loss": None, "pretrained": str(pretrained)}
+        else:
+            net = U.UnifiedBTF(U.UnifiedConfig(latent=latent, **(config or {})))
+            info = net.fit([train.window(*_crop_window(data.shape, train_crop)) if train_crop else train],
+                           seed=seed, progress=progress)
+        t0, c0 = time.perf_counter(), time.process_time()
+        z, mu, sd = net.encode(train.values, train.light, train.view)
+        enc_t = time.perf_counter() - t0
+        rec = net.reconstruct(z, mu, sd, train.light, train.view)
+        k = net.config.latent
+        sizes = N.neural_sizes(k, train.n_angles, train.n_texels, net.config.width, net.config.hidden)
+        metrics.update({"latent": k, "rms": rms(rec, train.values), "n_coefficients": sizes["total"],
+                        "compression_ratio": sizes["compression_ratio"], "sizes": sizes,
+                        "train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"],
+                        "encode_time_s": enc_t, "final_loss": info["loss"], "config": asdict(net.config)})
+        if "pretrained" in info:
+            metrics["pretrained"] = info["pretrained"]
+        if len(te_idx):
+            metrics["rms_heldout_angles"] = rms(net.reconstruct(z, mu, sd, test.light, test.view), test.values)
+        torch_model, lat = net.decoder, z
+        art = {"kind": "unified", "net": net}
+        del c0
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        if art["kind"] == "pca":
+            m = art["pca"]
+            with fileio.atomic_path(out / "pca.npz") as tmp:
+                with open(tmp, "wb") as f:
+                    np.savez(f, basis=m.basis, coeffs=m.coeffs.reshape(*data.shape, -1), mean=wh.mean.reshape(data.shape),
+                             std=wh.std.reshape(data.shape), eps=np.float32(wh.eps), light=train.light, view=train.view)
+        else:
+            from .export import export_model
+
+            export_model(out, torch_model, lat, mu, sd, data.shape,
+                         {"kind": art["kind"], "eps": wh.eps, "metrics": {k: metrics.get(k) for k in (
+                             "rms", "rms_heldout_angles", "compression_ratio", "n_coefficients")}})
+            if art["kind"] == "unified":
+                save_unified(art["net"], out / "unified.pt")
+        fileio.write_json(out / "metrics.json", metrics)
+    return metrics
+
+
+def _crop_window(shape, size):
+    h, w = shape
+    size = min(size, h, w)
+    r0, c0 = (h - size) // 2, (w - size) // 2
+    return slice(r0, r0 + size), slice(c0, c0 + size)
+
+
+def save_unified(net, path):
+    import torch
+
+    with fileio.atomic_path(path) as tmp:
+        torch.save({"config": asdict(net.config), "encoder": net.encoder.state_dict(),
+                    "decoder": net.decoder.state_dict()}, str(tmp))
+
+
+def load_unified(path):
+    import torch
+
+    from .unified import UnifiedBTF, UnifiedConfig
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / "unified.pt"
+    try:
+        st = torch.load(str(p), weights_only=True)
+    except (OSError, RuntimeError) as e:
+        raise RigTwinError(f"{p}: not a unified model ({e})") from None
+    net = UnifiedBTF(UnifiedConfig(**st["config"]))
+    net.encoder.load_state_dict(st["encoder"])
+    net.decoder.load_state_dict(st["decoder"])
+    return net
+
+
+def truth_source(scene_path, sample: int = 0, pattern: str = "thesis", crop: int = 64, rig_path=None,
+                 pattern_options: dict | None = None) -> D.BTFData:
+    """BTFData from the twin's truth: scene YAML, sample index, a twin sampling pattern's
+    configurations (pattern_configurations), the centred crop x crop texels."""
+    from twin.rig import DEFAULT_RIG, load_rig
+    from twin.sampling import make_pattern
+    from twin.scene import load_scene
+
+    from .truth import crop_window
+
+    scene = load_scene(scene_path)
+    rig = load_rig(rig_path or DEFAULT_RIG)
+    if not 0 <= sample < len(scene.samples):
+        raise RigTwinError(f"{scene_path}: no sample {sample} (the scene has {len(scene.samples)})")
+    light, view = D.pattern_configurations(make_pattern(pattern, **(pattern_options or {})), rig)
+    win = crop_window(scene.samples[sample].resolution, crop)
+    return D.load_truth(scene, rig, sample, light, view, window=win)
+
+
+def replace_config(cfg, **kw):
+    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})

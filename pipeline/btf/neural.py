@@ -1,0 +1,211 @@
+"""Per-material neural BTF (thesis chapter 4, [RJGW19]): an encoder of 1D convolutions over the
+sorted ABRDF gives a latent vector per texel; a decoder MLP takes latent + stereographic light
+and view directions and returns one RGB value (in the preprocessed, log-whitened domain).
+
+Thesis settings and what this implementation does on a CPU:
+
+* encoder: one down-sampling block (two Conv1d + batch norm + ReLU, max-pool by 3) for about
+  1,500 angles, then a fully-connected layer to the latent (k = 8). Same here.
+* decoder: 4 hidden layers of 106 ReLU units, RGB out (35,725 parameters; PCA(8)'s V on 1508
+  configurations has 36,192). Same here.
+* loss: L2 on the preprocessed values. Same.
+* optimiser: SGD, batch 5 texels, lr 0.05, 400 epochs (5 h on a GTX 980 Ti). Here by default
+  Adam (lr 2e-3, cosine decay), batches of ``batch`` texels, the loss on a random subset of
+  ``loss_angles`` configurations per step, so that a fit takes minutes on a CPU;
+  ``optimizer="sgd"`` gives the thesis's rule.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from twin.errors import RigTwinError
+
+from .dataset import abrdf_order, stereo_pairs
+
+DECODER_WIDTH = 106  # thesis 4.2.2: chosen so the decoder matches PCA(8)'s V on 1508 configurations
+DECODER_HIDDEN = 4
+
+
+def _torch():
+    import torch
+
+    return torch
+
+
+def set_determinism(seed: int, threads: int | None = 1):
+    """Same seed, same metrics: seeded torch, deterministic kernels, and (default) one thread
+    (reductions over threads may add in a different order)."""
+    torch = _torch()
+    torch.manual_seed(seed)
+    torch.use_deterministic_algorithms(True)
+    if threads:
+        torch.set_num_threads(threads)
+
+
+def make_decoder(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN):
+    nn = _torch().nn
+    layers, d = [], latent + 4
+    for _ in range(hidden):
+        layers += [nn.Linear(d, width), nn.ReLU()]
+        d = width
+    layers.append(nn.Linear(d, 3))
+    return nn.Sequential(*layers)
+
+
+def n_parameters(module) -> int:
+    return int(sum(p.numel() for p in module.parameters()))
+
+
+def decoder_parameters(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN) -> int:
+    return (latent + 4) * width + width + (hidden - 1) * (width * width + width) + 3 * width + 3
+
+
+def make_conv_encoder(n_angles: int, latent: int, channels: int = 16, kernel: int = 7, norm: str = "none"):
+    nn = _torch().nn
+    pad = kernel // 2
+    nl = (lambda: nn.BatchNorm1d(channels)) if norm == "batch" else (lambda: nn.Identity())
+    return nn.Sequential(
+        nn.Conv1d(3, channels, kernel, padding=pad), nl(), nn.ReLU(),
+        nn.Conv1d(channels, channels, kernel, padding=pad), nl(), nn.ReLU(),
+        nn.MaxPool1d(3), nn.Flatten(), nn.Linear(channels * (n_angles // 3), latent))
+
+
+@dataclass
+class NeuralConfig:
+    latent: int = 8
+    """latent coefficients per texel (thesis: 8)"""
+    steps: int = 3000
+    """optimiser steps"""
+    batch: int = 32
+    """texels per step (thesis: 5)"""
+    loss_angles: int = 256
+    """configurations per texel in each step's loss (0: all)"""
+    lr: float = 2e-3
+    """learning rate (thesis SGD: 0.05)"""
+    optimizer: str = "adam"
+    """adam (cosine-decayed lr) or sgd (thesis)"""
+    width: int = DECODER_WIDTH
+    """decoder hidden width"""
+    hidden: int = DECODER_HIDDEN
+    """decoder hidden layers"""
+    channels: int = 16
+    """encoder convolution channels"""
+    norm: str = "none"
+    """encoder normalisation: none, or batch (thesis; with small batches its training-mode
+    output differs from its inference output: measured 0.55 vs 0.75 RMS on shantung)"""
+
+
+class NeuralBTF:
+    """Encoder + decoder trained on one material; ``latents`` (T, k) after ``encode``."""
+
+    def __init__(self, n_angles: int, config: NeuralConfig):
+        self.config = config
+        self.encoder = make_conv_encoder(n_angles, config.latent, config.channels, norm=config.norm)
+        self.decoder = make_decoder(config.latent, config.width, config.hidden)
+        self.n_angles = n_angles
+        self.order = None  # permutation of the training configurations for the encoder
+
+    def _enc_input(self, y, texels):
+        torch = _torch()
+        x = y[np.ix_(self.order, np.asarray(texels))]  # (P, B, 3); y[order] would copy all texels
+        return torch.from_numpy(np.ascontiguousarray(np.transpose(x, (1, 2, 0))))  # (B, 3, P)
+
+    def fit(self, y, light, view, texels, seed: int = 0, progress: bool = False, log=None) -> dict:
+        """Train on preprocessed values y (P, T, 3) at configurations (light, view), texels
+        ``texels`` (indices into T). Returns {'loss': final smoothed loss, 'train_time_s', 'cpu_time_s'}."""
+        torch = _torch()
+        c = self.config
+        P = y.shape[0]
+        if P != self.n_angles:
+            raise RigTwinError(f"neural model built for {self.n_angles} configurations, got {P}")
+        self.order = abrdf_order(light, view)
+        dirs = torch.from_numpy(stereo_pairs(light, view))
+        rng = np.random.default_rng([seed, 3])
+        params = list(self.encoder.parameters()) + list(self.decoder.parameters())
+        if c.optimizer == "adam":
+            opt = torch.optim.Adam(params, lr=c.lr)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, c.steps) / c.steps)) * 0.97 + 0.03)
+        elif c.optimizer == "sgd":
+            opt = torch.optim.SGD(params, lr=c.lr)
+            sched = None
+        else:
+            raise RigTwinError(f"unknown optimizer {c.optimizer!r} (expected adam or sgd)")
+        texels = np.asarray(texels)
+        self.encoder.train()
+        t0, c0 = time.perf_counter(), time.process_time()
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=c.steps, desc="neural fit", unit="step", leave=False)
+        smooth = None
+        for step in range(c.steps):
+            b = texels[rng.choice(len(texels), size=min(c.batch, len(texels)), replace=False)]
+            z = self.encoder(self._enc_input(y, b))  # (B, k)
+            ang = np.arange(P) if not c.loss_angles or c.loss_angles >= P else np.sort(rng.choice(P, c.loss_angles, replace=False))
+            target = torch.from_numpy(np.ascontiguousarray(np.transpose(y[np.ix_(ang, b)], (1, 0, 2))))  # (B, S, 3)
+            d = dirs[ang]
+            inp = torch.cat([z[:, None, :].expand(-1, len(ang), -1), d[None].expand(len(b), -1, -1)], -1)
+            loss = torch.mean((self.decoder(inp) - target) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if sched is not None:
+                sched.step()
+            lv = loss.item()
+            smooth = lv if smooth is None else 0.98 * smooth + 0.02 * lv
+            if bar is not None:
+                bar.update(1)
+                if step % 20 == 0:
+                    bar.set_postfix(loss=f"{smooth:.4f}")
+            if log is not None and step % 500 == 0:
+                log(step, smooth)
+        if bar is not None:
+            bar.close()
+        self.encoder.eval()
+        return {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
+                "steps": c.steps}
+
+    def encode(self, y, batch: int = 256) -> np.ndarray:
+        """(T, k) latent map of all texels of y (P, T, 3) (the training configurations)."""
+        torch = _torch()
+        out = []
+        with torch.no_grad():
+            for t0 in range(0, y.shape[1], batch):
+                out.append(self.encoder(self._enc_input(y, np.arange(t0, min(y.shape[1], t0 + batch)))).numpy())
+        return np.concatenate(out).astype(np.float32)
+
+    def decode(self, latents, light, view, batch: int = 1 << 16) -> np.ndarray:
+        """(Q, T, 3) preprocessed values for latents (T, k) at the Q pairs (light, view)."""
+        return decode_torch(self.decoder, latents, light, view, batch)
+
+    def state(self) -> dict:
+        return {"config": asdict(self.config), "n_angles": self.n_angles}
+
+
+def decode_torch(decoder, latents, light, view, batch: int = 1 << 16) -> np.ndarray:
+    """All texels x all pairs: (Q, T, 3)."""
+    torch = _torch()
+    lat = torch.from_numpy(np.asarray(latents, np.float32))
+    d = torch.from_numpy(stereo_pairs(np.asarray(light).reshape(-1, 3), np.asarray(view).reshape(-1, 3)))
+    T, Q = lat.shape[0], d.shape[0]
+    out = np.empty((Q, T, 3), np.float32)
+    per = max(1, batch // T)
+    with torch.no_grad():
+        for q0 in range(0, Q, per):
+            dd = d[q0:q0 + per]
+            inp = torch.cat([lat[None].expand(len(dd), -1, -1), dd[:, None, :].expand(-1, T, -1)], -1)
+            out[q0:q0 + len(dd)] = decoder(inp).numpy()
+    return out
+
+
+def neural_sizes(latent: int, n_angles: int, n_texels: int, width: int = DECODER_WIDTH,
+                 hidden: int = DECODER_HIDDEN) -> dict:
+    """Table 4.1 accounting for the neural model: decoder parameters + latent maps."""
+    dec, maps, inp = decoder_parameters(latent, width, hidden), latent * n_texels, 3 * n_angles * n_texels
+    return {"decoder": dec, "maps": maps, "whitening": 2 * n_texels, "total": dec + maps, "input": inp,
+            "compression_ratio": inp / (dec + maps)}

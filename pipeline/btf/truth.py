@@ -1,0 +1,73 @@
+"""The twin's true ABRDFs on a crop of texels for arbitrary (light, view) pairs.
+
+``twin.render.true_reflectance`` evaluates one joint vector on a whole sample (65,536 texels,
+about 0.36 s a call on this machine), with the directions towards the instruments' true
+positions (finite distance, mechanical offsets). The models here need thousands of pairs on a
+few thousand texels, with the exact directions the model is given: ``truth_abrdf`` evaluates
+the same Mitsuba BSDF object (same scene build, same shading frames at the texel's point on
+the heightfield) for **distant** light and view directions, all pairs of a chunk in one
+vectorised call. Local reflection only, as ``true_reflectance``: f(w_view, w_light) cos(theta_l),
+no heightfield shadowing, masking or interreflection.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from twin.errors import RigTwinError
+
+
+def crop_window(n: int, size: int, where: str = "centre"):
+    """(row slice, column slice) of a size x size crop of an n x n sample."""
+    if not 1 <= size <= n:
+        raise RigTwinError(f"crop size {size} outside 1..{n}")
+    r0 = (n - size) // 2 if where == "centre" else 0
+    return slice(r0, r0 + size), slice(r0, r0 + size)
+
+
+def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chunk: int = 1 << 20,
+                variant: str | None = None) -> np.ndarray:
+    """(P, h, w, 3) float32 true reflectance f cos(theta_l) of the texels of ``window`` (row slice,
+    column slice on the sample's n x n grid, default all) of ``scene.samples[sample]`` for the P
+    pairs (light_dirs[p], view_dirs[p]) (unit vectors, world frame, pointing away from the
+    surface). ``chunk`` bounds the evaluations per Dr.Jit call (memory)."""
+    import drjit as dr
+
+    from twin import render
+    from twin.scene import slot_placement
+
+    L = np.asarray(light_dirs, float).reshape(-1, 3)
+    V = np.asarray(view_dirs, float).reshape(-1, 3)
+    if L.shape != V.shape:
+        raise RigTwinError(f"truth_abrdf: {len(L)} light directions but {len(V)} view directions")
+    if not (0 <= sample < len(scene.samples)):
+        raise RigTwinError(f"truth_abrdf: sample {sample} not in the scene ({len(scene.samples)} samples)")
+    v = render.choose_variant(variant, False)
+    mi = render._use_variant(v)
+    s = scene.samples[sample]
+    b = render._built(mi, scene, rig, "samples", "led", 0)
+    centre, side = slot_placement(rig, s.slot)
+    n = s.resolution
+    rows, cols = window if window is not None else (slice(0, n), slice(0, n))
+    g = (np.arange(n) + 0.5) * (side / n) - side / 2
+    gx, gy = g[cols], g[rows]
+    x, y = np.meshgrid(centre[0] + gx, centre[1] + gy)
+    T = x.size
+    out = np.empty((len(L), T, 3), np.float32)
+    per = max(1, chunk // T)
+    bsdf, mesh = b.bsdfs[s.name], b.meshes[s.name]
+    for p0 in range(0, len(L), per):
+        p1 = min(len(L), p0 + per)
+        m = p1 - p0
+        ox = np.tile(x.ravel() + 1e-7, m)
+        oy = np.tile(y.ravel() + 1e-7, m)
+        o = mi.Point3f(mi.Float(ox), mi.Float(oy), mi.Float(np.full(m * T, 0.05)))
+        si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
+        vv = np.repeat(V[p0:p1], T, axis=0)
+        ll = np.repeat(L[p0:p1], T, axis=0)
+        si.wi = si.to_local(mi.Vector3f(*(mi.Float(vv[:, k]) for k in range(3))))
+        wo = si.to_local(mi.Vector3f(*(mi.Float(ll[:, k]) for k in range(3))))
+        ok = si.is_valid() & (si.shape == mesh)
+        val = bsdf.eval(mi.BSDFContext(), si, wo, ok)
+        dr.eval(val)
+        out[p0:p1] = np.stack([np.array(val[c], np.float32) for c in range(3)], -1).reshape(m, T, 3)
+    return out.reshape(len(L), len(gy), len(gx), 3)

@@ -1,0 +1,205 @@
+"""Unified BTF encoder (thesis chapter 5, [RGJW20]): one network for every material.
+
+Encoder: an angular MLP (4 hidden layers of 128 ReLU units) maps each configuration's
+stereographic (light, view) to 3 m weights; the ABRDF's RGB values multiply them and the mean
+over the configurations gives a 3 x m feature matrix for any number and order of angles; then
+PReLU (+ bias), one hidden layer of 128 ReLU units and a linear layer to the latent (32). The
+decoder is chapter 4's (4 x 106 ReLU). L1 loss on the log-whitened values; RGB channels
+permuted at random every step; the encoder sees a random 20-100 % of the angles, the loss
+covers all of them (here: a random ``loss_angles`` subset of all of them per step, for CPU).
+
+Whitening here uses the statistics of the angles the encoder is given (a deployed encoder has
+no others), so a texel's maps are (latent, mean, std) from its input subset.
+
+Thesis m = 800; the CPU preset uses m = 128 (``UnifiedConfig.m``): the MLP's output layer is
+128 x 3m and runs at every input angle of every step.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from twin.errors import RigTwinError
+
+from .dataset import LOG_EPS, stereo_pairs
+from .neural import DECODER_HIDDEN, DECODER_WIDTH, _torch, make_decoder
+
+PERMUTATIONS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+
+
+@dataclass
+class UnifiedConfig:
+    latent: int = 32
+    """latent coefficients per texel (thesis: 32)"""
+    m: int = 128
+    """angular filters per channel (thesis: 800)"""
+    mlp_width: int = 128
+    """angular MLP width (thesis: 128)"""
+    mlp_hidden: int = 4
+    """angular MLP hidden layers (thesis: 4)"""
+    enc_hidden: int = 128
+    """encoder hidden layer after the PReLU (thesis: 128)"""
+    steps: int = 3000
+    batch: int = 64
+    """texels per step, all from one material (thesis: 10)"""
+    loss_angles: int = 256
+    """configurations in each step's loss (0: all)"""
+    min_fraction: float = 0.2
+    """smallest fraction of the angles the encoder sees in training (thesis: 20 %)"""
+    lr: float = 2e-3
+    """Adam, cosine decay (thesis: SGD lr 0.2)"""
+    permute_rgb: bool = True
+    width: int = DECODER_WIDTH
+    hidden: int = DECODER_HIDDEN
+
+
+def _modules(c: UnifiedConfig):
+    torch = _torch()
+    nn = torch.nn
+
+    class Encoder(nn.Module):
+        def __init__(self):
+            super().__init__()
+            layers, d = [], 4
+            for _ in range(c.mlp_hidden):
+                layers += [nn.Linear(d, c.mlp_width), nn.ReLU()]
+                d = c.mlp_width
+            layers.append(nn.Linear(d, 3 * c.m))
+            self.mlp = nn.Sequential(*layers)
+            self.bias = nn.Parameter(torch.zeros(3 * c.m))
+            self.act = nn.PReLU(3 * c.m)
+            self.head = nn.Sequential(nn.Linear(3 * c.m, c.enc_hidden), nn.ReLU(), nn.Linear(c.enc_hidden, c.latent))
+
+        def forward(self, dirs, values):
+            """dirs (n, 4) shared by the batch, values (B, n, 3) whitened -> (B, latent)."""
+            w = self.mlp(dirs).view(-1, 3, c.m)  # (n, 3, m)
+            feat = torch.einsum("bnc,ncm->bcm", values, w) / values.shape[1]
+            return self.head(self.act(feat.reshape(len(values), -1) + self.bias))
+
+    return Encoder(), make_decoder(c.latent, c.width, c.hidden)
+
+
+def whiten_subset(logv, idx):
+    """logv (P, B, 3) log values; statistics over the configurations idx -> (mean, std) (B,)."""
+    sub = logv[idx]
+    return sub.mean(axis=(0, 2)), np.maximum(sub.std(axis=(0, 2)), 1e-3)
+
+
+class UnifiedBTF:
+    def __init__(self, config: UnifiedConfig):
+        self.config = config
+        self.encoder, self.decoder = _modules(config)
+        self.eps = LOG_EPS
+
+    def fit(self, materials, seed: int = 0, progress: bool = False, log=None) -> dict:
+        """materials: list of BTFData (any angular sampling each). Returns timing and loss."""
+        torch = _torch()
+        c = self.config
+        if not materials:
+            raise RigTwinError("unified model: no training materials")
+        rng = np.random.default_rng([seed, 5])
+        logs = [np.log(np.maximum(m.values, 0) + self.eps).astype(np.float32) for m in materials]
+        dirs = [torch.from_numpy(stereo_pairs(m.light, m.view)) for m in materials]
+        params = list(self.encoder.parameters()) + list(self.decoder.parameters())
+        opt = torch.optim.Adam(params, lr=c.lr)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, c.steps) / c.steps)) * 0.97 + 0.03)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=c.steps, desc="unified fit", unit="step", leave=False)
+        t0, c0 = time.perf_counter(), time.process_time()
+        smooth = None
+        for step in range(c.steps):
+            k = int(rng.integers(len(materials)))
+            lg = logs[k]
+            P, T, _ = lg.shape
+            b = rng.choice(T, size=min(c.batch, T), replace=False)
+            frac = rng.uniform(c.min_fraction, 1.0)
+            n_in = max(1, int(round(frac * P)))
+            inp = np.sort(rng.choice(P, n_in, replace=False))
+            out = np.arange(P) if not c.loss_angles or c.loss_angles >= P else np.sort(rng.choice(P, c.loss_angles, replace=False))
+            x = lg[:, b]  # (P, B, 3)  (only B texels copied)
+            if c.permute_rgb:
+                x = x[..., list(PERMUTATIONS[int(rng.integers(6))])]
+            mu, sd = whiten_subset(x, inp)
+            xin = torch.from_numpy(np.ascontiguousarray(np.transpose((x[inp] - mu[:, None]) / sd[:, None], (1, 0, 2))))
+            tgt = torch.from_numpy(np.ascontiguousarray(np.transpose((x[out] - mu[:, None]) / sd[:, None], (1, 0, 2))))
+            z = self.encoder(dirs[k][inp], xin)
+            d = dirs[k][out]
+            pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
+            loss = torch.mean(torch.abs(pred - tgt))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            lv = loss.item()
+            smooth = lv if smooth is None else 0.98 * smooth + 0.02 * lv
+            if bar is not None:
+                bar.update(1)
+                if step % 20 == 0:
+                    bar.set_postfix(loss=f"{smooth:.4f}")
+            if log is not None and step % 500 == 0:
+                log(step, smooth)
+        if bar is not None:
+            bar.close()
+        return {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
+                "steps": c.steps}
+
+    def encode(self, values, light, view, batch: int = 256):
+        """Latent maps of reflectance values (n, T, 3) sampled at (light, view) (n pairs, any
+        n and order): (latents (T, k), mean (T,), std (T,))."""
+        torch = _torch()
+        lg = np.log(np.maximum(values, 0) + self.eps).astype(np.float32)
+        mu, sd = whiten_subset(lg, np.arange(len(lg)))
+        d = torch.from_numpy(stereo_pairs(light, view))
+        out = []
+        with torch.no_grad():
+            for t0 in range(0, lg.shape[1], batch):
+                sl = slice(t0, min(lg.shape[1], t0 + batch))
+                x = (lg[:, sl] - mu[sl][:, None]) / sd[sl][:, None]
+                out.append(self.encoder(d, torch.from_numpy(np.ascontiguousarray(np.transpose(x, (1, 0, 2))))).numpy())
+        return np.concatenate(out).astype(np.float32), mu.astype(np.float32), sd.astype(np.float32)
+
+    def decode(self, latents, light, view) -> np.ndarray:
+        from .neural import decode_torch
+
+        return decode_torch(self.decoder, latents, light, view)
+
+    def reconstruct(self, latents, mean, std, light, view) -> np.ndarray:
+        """(Q, T, 3) reflectance at the Q pairs."""
+        y = self.decode(latents, light, view)
+        return (np.exp(y * std[None, :, None] + mean[None, :, None]) - self.eps).astype(np.float32)
+
+    def state(self) -> dict:
+        return {"config": asdict(self.config)}
+
+
+def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), seed: int = 0,
+                   repeats: int = 1) -> list:
+    """Thesis Fig. 5.7: error at all configurations of ``data`` when the encoder sees a random
+    fraction of them. Per fraction: RMS in reflectance units, and mean and std over texels of
+    the per-texel L1 and MSE on the preprocessed values (whitened with the full ABRDF's stats)."""
+    rng = np.random.default_rng([seed, 7])
+    lg = np.log(np.maximum(data.values, 0) + model.eps)
+    mu, sd = whiten_subset(lg, np.arange(len(lg)))
+    ref = (lg - mu[:, None]) / sd[:, None]
+    rows = []
+    for f in fractions:
+        errs, l1s, mses = [], [], []
+        for _ in range(repeats):
+            n = max(1, int(round(f * data.n_angles)))
+            idx = np.sort(rng.choice(data.n_angles, n, replace=False))
+            z, m, s = model.encode(data.values[idx], data.light[idx], data.view[idx])
+            rec = model.reconstruct(z, m, s, data.light, data.view)
+            errs.append(float(np.sqrt(np.mean((rec - data.values) ** 2))))
+            pre = (np.log(rec + model.eps) - mu[:, None]) / sd[:, None]  # rec + eps = exp(.) > 0
+            l1s.append(np.mean(np.abs(pre - ref), axis=(0, 2)))
+            mses.append(np.mean((pre - ref) ** 2, axis=(0, 2)))
+        l1, mse = np.concatenate(l1s), np.concatenate(mses)
+        rows.append({"fraction": f, "n_angles": n, "rms": float(np.mean(errs)), "l1_pre_mean": float(l1.mean()),
+                     "l1_pre_std": float(l1.std()), "mse_pre_mean": float(mse.mean()), "mse_pre_std": float(mse.std())})
+    return rows

@@ -1,0 +1,84 @@
+"""`rigtwin fit`: a neural BTF (thesis ch. 4), a unified-encoder BTF (ch. 5) or PCA on a BTF_DIR,
+a capture's truth, or the twin's truth; metrics.json with the baselines on the same split."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from twin.errors import RigTwinError
+
+
+def add_parser(sub, name):
+    p = sub.add_parser(name, help="fit a neural / unified / PCA BTF model and evaluate it",
+                       description="Fit a BTF model on SOURCE and write MODEL_DIR (latent maps as half EXR, "
+                                   "decoder.npz, model.json, metrics.json). SOURCE: a BTF_DIR (the pipeline's "
+                                   "output), a capture folder with truth/ (its ground truth), or, with --truth "
+                                   "SCENE, the twin's truth for a sampling pattern.")
+    p.add_argument("source", nargs="?", help="BTF_DIR or CAPTURE_DIR (omit with --truth)")
+    p.add_argument("--truth", metavar="SCENE", help="evaluate the twin's truth of this scene YAML instead")
+    p.add_argument("--sample", type=int, default=0, help="sample index (truth sources, default 0)")
+    p.add_argument("--pattern", default="thesis", help="truth: sampling pattern of twin.sampling (default thesis)")
+    p.add_argument("--crop", type=int, default=64, help="truth: centred crop side in texels (default 64)")
+    p.add_argument("--window", help="BTF_DIR / capture: texel window r0:r1,c0:c1 (default all)")
+    p.add_argument("--model", choices=("pca", "neural", "unified"), default="neural")
+    p.add_argument("--latent", type=int, default=8, help="latent coefficients per texel (default 8)")
+    p.add_argument("--out", required=True, help="MODEL_DIR")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--heldout", type=float, default=0.2, help="held-out fraction of configurations (default 0.2)")
+    p.add_argument("--train-crop", type=int, default=32, help="train on the centred square of this side (0: all texels)")
+    p.add_argument("--steps", type=int, help="optimiser steps (neural default 3000)")
+    p.add_argument("--batch", type=int, help="texels per step")
+    p.add_argument("--lr", type=float, help="learning rate")
+    p.add_argument("--optimizer", choices=("adam", "sgd"), help="neural: adam (default) or sgd (thesis)")
+    p.add_argument("--pretrained", help="unified: a trained unified model (folder with unified.pt); "
+                                        "without it the unified model is trained on SOURCE")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def _window(text):
+    try:
+        r, c = text.split(",")
+        r0, r1 = (int(x) for x in r.split(":"))
+        c0, c1 = (int(x) for x in c.split(":"))
+    except ValueError:
+        raise RigTwinError(f"--window {text!r}: expected r0:r1,c0:c1") from None
+    if r1 <= r0 or c1 <= c0 or min(r0, c0) < 0:
+        raise RigTwinError(f"--window {text!r}: empty or negative range")
+    return slice(r0, r1), slice(c0, c1)
+
+
+def run(args) -> int:
+    from pipeline.btf import dataset as D
+    from pipeline.btf.fit import fit_btf, truth_source
+
+    t0 = time.perf_counter()
+    if args.latent < 1:
+        raise RigTwinError(f"--latent must be >= 1, got {args.latent}")
+    if args.truth:
+        data = truth_source(args.truth, args.sample, args.pattern, args.crop)
+    elif args.source:
+        src = Path(args.source)
+        win = _window(args.window) if args.window else None
+        if (src / "manifest.json").exists():
+            data = D.load_btf_dir(src, window=win)
+        elif (src / "truth" / "configurations.json").exists():
+            data = D.load_truth_capture(src, args.sample, window=win)
+        else:
+            raise RigTwinError(f"{src}: neither a BTF_DIR (manifest.json) nor a capture folder (truth/configurations.json)")
+    else:
+        raise RigTwinError("give a BTF_DIR / CAPTURE_DIR or --truth SCENE")
+    cfg = {k: v for k, v in {"steps": args.steps, "batch": args.batch, "lr": args.lr}.items() if v is not None}
+    if args.optimizer:
+        if args.model != "neural":
+            raise RigTwinError("--optimizer applies to --model neural only")
+        cfg["optimizer"] = args.optimizer
+    m = fit_btf(data, args.model, args.latent, args.seed, args.heldout, args.train_crop or None, cfg,
+                pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty())
+    print(f"{args.model}({m['latent']}) on {data.name} ({data.n_angles} configurations, {data.shape[0]}x{data.shape[1]} "
+          f"texels): rms {m['rms']:.4f}, held-out angles {m.get('rms_heldout_angles', float('nan')):.4f}, "
+          f"1:{m['compression_ratio']:.1f}, {m['n_coefficients']} coefficients, trained in {m['train_time_s']:.1f} s")
+    for k, b in m["baselines"].items():
+        print(f"  {k}: " + ", ".join(f"{kk} {b[kk]:.4f}" for kk in ("rms", "rms_heldout_angles") if kk in b))
+    print(f"done in {time.perf_counter() - t0:.1f} s: {Path(args.out).resolve() / 'metrics.json'}")
+    return 0
