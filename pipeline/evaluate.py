@@ -16,17 +16,18 @@ them; ``EVAL_KEYS``):
   ``colour_methods``).
 - ``reflectance_rel_rms``: RMS(est - true) / RMS(true) of the rectified reflectance against the
   true reflectance (f cos theta_l, ``twin.render.true_reflectance``) over the samples' texels at
-  every processed configuration, both box-filtered over ``REFLECTANCE_BLOCK`` texels (the lens
-  and the rendered pixel resolve about that; ``reflectance_rel_rms_texel`` is the unfiltered
-  figure) and only where the truth is a local-reflection model: texels the camera or the light
-  sees at elevations below ``SHADOW_GUARD_DEG`` on heightfields are included, so grazing
-  configurations carry their shadowing error.
+  every processed configuration, box-filtered over ``REFLECTANCE_BLOCK`` texels (the lens and
+  the rendered pixel resolve about that; ``reflectance_rel_rms_texel`` is the unfiltered
+  figure), on the texels that the true camera sees and the true light reaches over the true
+  heightfield (pipeline.visibility): the truth is local reflection, without masking or shadows.
+  The renders keep interreflection, which the truth lacks.
 - ``registration_rms_texel``: where the rectified texture puts each true surface point: for
-  every texel t, its true 3D point (x, y, h_true) is seen at pixel p_true; the texture samples
-  p_est(t) (estimated camera, estimated heightfield); the displacement J^-1 (p_true - p_est),
-  J the pixels-per-texel Jacobian, in texels; RMS over all texels of the samples and all
-  configurations. ``registration_rms_texel_planar``: the same with the planar rectification
-  (h = 0). ``registration_by_elevation``: the same per view-elevation band.
+  every texel t that the true camera sees, its true 3D point (x, y, h_true) is seen at pixel
+  p_true; the texture samples p_est(t) (estimated camera, estimated heightfield); the
+  displacement J^-1 (p_true - p_est), J the pixels-per-texel Jacobian of the plane, in texels;
+  RMS over the samples' visible texels and all configurations, grazing ones included.
+  ``registration_rms_texel_planar``: the same with the planar rectification (h = 0).
+  ``registration_by_elevation``: both per view-elevation band.
 - ``height_rms_texel``: RMS of the estimated minus true height over the samples' texels, in
   texel spacings (absolute heights above the sample plane; ``height_rms_texel_demeaned`` with
   each sample's mean offset removed).
@@ -86,12 +87,15 @@ def _project(points, K, dist, R_cw, t):
 
 def registration_error(grid, h_est, h_true, cam_est, cam_true, mask) -> np.ndarray:
     """Texel displacement |J^-1 (p_true - p_est)| at every texel of ``mask`` for one view;
-    ``cam_*`` = (K, dist, R_cw, t); heights in texel units (None: plane)."""
+    ``cam_*`` = (K, dist, R_cw, t); heights in texel units (None: plane). J is the
+    pixels-per-texel Jacobian of the plane's mapping (the texture's parameterisation), by
+    central differences; at a 5 deg view it stretches one pixel to about 11 texels along the
+    view's azimuth, which is what a user of the texture sees."""
     p_true = _project(grid.points(h_true), *cam_true)
     p_est = _project(grid.points(h_est), *cam_est)
-    # pixels per texel along columns (x) and rows (y), from the true mapping
-    du_c, du_r = np.gradient(p_true[..., 0], axis=1), np.gradient(p_true[..., 0], axis=0)
-    dv_c, dv_r = np.gradient(p_true[..., 1], axis=1), np.gradient(p_true[..., 1], axis=0)
+    p_plane = p_true if h_true is None else _project(grid.points(None), *cam_true)
+    du_c, du_r = np.gradient(p_plane[..., 0], axis=1), np.gradient(p_plane[..., 0], axis=0)
+    dv_c, dv_r = np.gradient(p_plane[..., 1], axis=1), np.gradient(p_plane[..., 1], axis=0)
     d = p_true - p_est
     det = du_c * dv_r - du_r * dv_c
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -115,6 +119,7 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
 
     from pipeline.btf_io import read_exr, read_height, read_manifest, texture_path
     from pipeline.grid import TexelGrid
+    from pipeline.visibility import visible_from
 
     t0 = time.perf_counter()
     cap, btf = Path(capture_dir), Path(btf_dir)
@@ -188,8 +193,10 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
         trans.append(float(np.linalg.norm(C_e - C_t) * 1e3))
         cam_e = (K_e, dist_e, R_cw_e, np.asarray(rec["pose"]["tvec"], float))
         cam_tr = (K_t, dist_t, R_cw_t, t_t)
-        e_h = registration_error(grid, h_est if h_est is not None else None, h_fill, cam_e, cam_tr, samples)
-        e_p = registration_error(grid, None, h_fill, cam_e, cam_tr, samples)
+        seen = visible_from(h_fill, grid, C_t) & samples
+        lit = visible_from(h_fill, grid, np.asarray(tr["poses"]["light"]["C"])) & seen
+        e_h = registration_error(grid, h_est if h_est is not None else None, h_fill, cam_e, cam_tr, seen)
+        e_p = registration_error(grid, None, h_fill, cam_e, cam_tr, seen)
         reg.append(e_h)
         reg_planar.append(e_p)
         el = math.degrees(math.asin(max(-1.0, min(1.0, tr["view_dir"][2]))))
@@ -197,7 +204,8 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
                math.degrees(math.asin(max(-1.0, min(1.0, tr["light_dir"][2])))),
                "pose_rot_err_deg": rot[-1], "pose_trans_err_mm": trans[-1],
                "registration_rms_texel": float(np.sqrt(np.mean(e_h ** 2))),
-               "registration_rms_texel_planar": float(np.sqrt(np.mean(e_p ** 2)))}
+               "registration_rms_texel_planar": float(np.sqrt(np.mean(e_p ** 2))),
+               "visible_fraction": float(seen.sum() / samples.sum()), "lit_fraction": float(lit.sum() / samples.sum())}
         p = truth / "reflectance" / f"c{cid:04d}.npz"
         if rec.get("name") and p.exists():
             tex = read_exr(texture_path(btf, rec)).astype(np.float64)
@@ -208,7 +216,7 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
                         continue
                     true = z[f"s{i}"].astype(np.float64)
                     est = tex[grid.sample_window(i)]
-                    ok = np.isfinite(est).all(-1)
+                    ok = np.isfinite(est).all(-1) & lit[grid.sample_window(i)]
                     dt = np.where(ok[..., None], est - true, 0.0)
                     e2t += float((dt ** 2).sum())
                     t2t += float((np.where(ok[..., None], true, 0.0) ** 2).sum())

@@ -1,0 +1,446 @@
+"""`rigtwin process`: raw captures to a calibrated, rectified BTF with a heightfield (thesis 3.2).
+
+Stages, in order (docs/pipeline.md; each a plain function in its own module):
+  1. intrinsics   calib/intrinsics/*.dng -> K, dist            (pipeline.intrinsics)
+  2. radiometry   calib/colorchecker, calib/spectralon stacks -> colour model, Spectralon scale
+                  (pipeline.raw, pipeline.hdr, pipeline.radiometry)
+  3. modeling     calib/modeling/*.dng -> frame, pose per view (pipeline.frame)
+  4. heightfield  modeling views -> height on the texel grid    (pipeline.heightfield)
+  5. textures     per configuration: HDR merge of the primary stack, colour, reflectance,
+                  frame and pose from the modeling shot, heightfield-aware rectification,
+                  one EXR each                                  (pipeline.rectify, pipeline.btf_io)
+Stages 3 and 5 are per-image work that runs as a dask.distributed graph (a local cluster sized
+to the machine by default, ``scheduler='tcp://HOST:8786'`` for an existing one, ``workers=0``
+serially in this process). Each task reads its own files and writes its own texture; only
+small records come back, so memory stays bounded by one stack per worker. Tasks are
+deterministic: a serial run writes the same bytes.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twin import fileio
+from twin.errors import RigTwinError
+
+VERSION = "0.1.0"
+
+
+class ProcessError(RigTwinError):
+    pass
+
+
+# ---------------------------------------------------------------------------------------------
+# inputs
+
+
+def read_capture(capture_dir) -> dict:
+    """capture.json plus the rig and scene it names (the physical description of holder,
+    frame targets and calibration objects; never the truth)."""
+    cap = Path(capture_dir)
+    path = cap / "capture.json"
+    try:
+        meta = json.loads(path.read_text())
+    except OSError as e:
+        raise ProcessError(f"{path}: cannot read ({e.strerror}); is {cap} a capture folder?") from None
+    except json.JSONDecodeError as e:
+        raise ProcessError(f"{path}: not valid JSON ({e})") from None
+    for key in ("scene", "rig", "scale"):
+        if key not in meta:
+            raise ProcessError(f"{path}: missing field {key!r}")
+    return meta
+
+
+def configuration_ids(raw_dir) -> list:
+    """Ids of the configurations with primary-light shots in a raw folder."""
+    raw = Path(raw_dir)
+    ids = sorted({int(p.name[1:5]) for p in raw.glob("c*_primary*.dng")})
+    if not ids:
+        raise ProcessError(f"{raw}: no primary-light shots (c0000_primary_0.dng ...)")
+    return ids
+
+
+def _ctx(capture_dir):
+    """Rig, scene and grid of a capture, loaded once per process (dask workers load their own)."""
+    key = str(Path(capture_dir).resolve())
+    if key not in _CTX:
+        from pipeline.grid import holder_grid
+        from twin.rig import load_rig
+        from twin.scene import load_scene
+
+        meta = read_capture(capture_dir)
+        rig, scene = load_rig(meta["rig"]), load_scene(meta["scene"])
+        _CTX[key] = (meta, rig, scene, holder_grid(rig, scene))
+    return _CTX[key]
+
+
+_CTX: dict = {}
+
+
+# ---------------------------------------------------------------------------------------------
+# options
+
+
+DEFAULTS = {
+    "demosaic": "bilinear",          # pipeline.raw.DEMOSAIC_METHODS
+    "hdr": "granados_2010",          # pipeline.hdr.HDR_METHODS (noise-optimal)
+    "colour": "affine_thesis",       # pipeline.radiometry.COLOUR_METHODS (thesis eq. 3.1)
+    "colour_locations": "twin_geometry",  # 'twin_geometry', 'detect' or a corners-file path
+    "distortion": "k1k2p1p2k3",      # free terms of the intrinsic calibration
+    "ellipse_bias": False,           # correct the ellipse-centre bias of the frame targets
+    "heightfield": True,             # False: planar rectification only (height 0)
+    "height_z_range_mm": [-0.5, 1.5],  # heights searched at the first level
+    "height_levels": 3,
+    "height_smoothness": 0.05,
+    "height_max_views": None,        # modeling views used (None: all)
+}
+
+
+def _led_profile(cap, rig, scene, K, dist, noise, opts):
+    """The LED's beam profile from the Spectralon stack (pipeline.illumination), its pose from
+    the commanded joints' nominal model; the inner 70 % of the Spectralon's square."""
+    import cv2
+
+    from pipeline.frame import nominal_pose, project_points
+    from pipeline.hdr import hdr_to_rgb, merge_stack
+    from pipeline.illumination import fit_led_profile
+    from pipeline.raw import read_sidecar, stack_paths
+
+    paths = stack_paths(cap / "calib" / "spectralon", "spectralon")
+    joints = read_sidecar(paths[0]).get("joints")
+    rgb = hdr_to_rgb(merge_stack(paths, noise, method=opts["hdr"]), opts["demosaic"])
+    rvec, tvec = nominal_pose(rig, joints)
+    h = 0.35 * scene.spectralon.size
+    sq = np.array([[-h, -h, 0], [h, -h, 0], [h, h, 0], [-h, h, 0]])
+    uv = project_points(sq, K, dist, rvec, tvec)
+    mask = np.zeros(rgb.shape[:2], np.uint8)
+    cv2.fillConvexPoly(mask, np.round(uv).astype(np.int32), 1)
+    return fit_led_profile(rgb, K, dist, rvec, tvec, joints, rig, mask.astype(bool))
+
+
+def _gray_loader(path, method):
+    def load():
+        from pipeline.raw import demosaic, read_raw
+
+        r = read_raw(path)
+        return demosaic(r.cfa, r.pattern, method)
+    return load
+
+
+# ---------------------------------------------------------------------------------------------
+# per-image tasks (dask or serial); plain-dict arguments and results
+
+
+def _frame_pose(rgb, joints, K, dist, rig, scene, ellipse_bias):
+    """Frame detection with the commanded joints' nominal pose as the prior, then PnP."""
+    from pipeline.frame import FrameError, FrameTargets, detect_frame_targets, estimate_pose, nominal_pose
+
+    targets = FrameTargets.from_scene(scene)
+    det = detect_frame_targets(rgb, K, dist, targets=targets, nominal=nominal_pose(rig, joints))
+    rec = {"ok": bool(det.ok), "n_found": int(det.n_found), "reason": det.reason,
+           "status": list(det.status)}
+    if not det.ok:
+        return rec, None
+    try:
+        rvec, tvec, rms, n = estimate_pose(det.centres, targets.world, K, dist, correct_ellipse_bias=ellipse_bias,
+                                           targets=targets)
+    except FrameError as e:
+        rec.update(ok=False, reason=str(e))
+        return rec, None
+    return rec, {"rvec": np.ravel(rvec).tolist(), "tvec": np.ravel(tvec).tolist(), "rms_px": float(rms), "n_used": int(n)}
+
+
+def modeling_view_task(t: dict) -> dict:
+    """Frame and pose of one modeling-light view (for the heightfield)."""
+    from pipeline.raw import demosaic, read_raw
+
+    _limit_threads()
+    meta, rig, scene, grid = _ctx(t["capture"])
+    r = read_raw(t["path"])
+    joints = r.sidecar.get("joints")
+    if joints is None:
+        raise ProcessError(f"{t['path']}: sidecar has no 'joints'")
+    rgb = demosaic(r.cfa, r.pattern, t["options"]["demosaic"])
+    frame, pose = _frame_pose(rgb, joints, np.asarray(t["K"]), np.asarray(t["dist"]), rig, scene,
+                              t["options"]["ellipse_bias"])
+    return {"path": t["path"], "joints": joints, "frame": frame, "pose": pose}
+
+
+def configuration_task(t: dict) -> dict:
+    """One configuration: HDR merge of the primary stack, radiometry, frame and pose from the
+    modeling shot, rectification onto the texel grid (with the heightfield), one EXR."""
+    from pipeline.btf_io import texture_name, write_exr
+    from pipeline.hdr import hdr_to_rgb, merge_stack, noise_from_rig, snr_gain_db
+    from pipeline.radiometry import Radiometry
+    from pipeline.raw import demosaic, read_raw
+    from pipeline.rectify import rectify
+    from twin.kinematics import direction_from_arm_joints
+
+    _limit_threads()
+    timings = {}
+    t0 = time.perf_counter()
+    meta, rig, scene, grid = _ctx(t["capture"])
+    opts = t["options"]
+    K, dist = np.asarray(t["K"]), np.asarray(t["dist"])
+    cid = t["id"]
+    mod = read_raw(t["modeling"])
+    joints = mod.sidecar.get("joints")
+    if joints is None:
+        raise ProcessError(f"{t['modeling']}: sidecar has no 'joints'")
+    frame, pose = _frame_pose(demosaic(mod.cfa, mod.pattern, opts["demosaic"]), joints, K, dist, rig, scene,
+                              opts["ellipse_bias"])
+    timings["frame_pose"] = time.perf_counter() - t0
+    rec = {"id": cid, "joints": list(map(float, joints)), "frame": frame, "pose": pose, "name": None}
+    if pose is None:
+        rec["timings_s"] = timings
+        return rec
+    t1 = time.perf_counter()
+    noise = (lambda iso: noise_from_rig(rig, iso, meta["scale"]))
+    hdr = merge_stack(t["primary"], noise, method=opts["hdr"])
+    rgb = hdr_to_rgb(hdr, opts["demosaic"])
+    refl = Radiometry.from_dict(t["radiometry"]).apply(rgb)
+    timings["hdr_radiometry"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    height = None
+    if t.get("height") is not None:
+        from pipeline.btf_io import read_exr
+
+        height = read_exr(t["height"]).astype(np.float64)
+    tex = rectify(refl, K, dist, np.asarray(pose["rvec"]), np.asarray(pose["tvec"]), grid, height=height)
+    if t.get("led") is not None:  # radiance over each texel's own irradiance (pipeline.illumination)
+        from pipeline.illumination import check_factor, reflectance_factor
+
+        f = reflectance_factor(grid.points(height), joints, rig, t["led"]["coeffs"], t["led"]["reference_distance_m"])
+        check_factor(f)
+        tex *= f[..., None].astype(np.float32)
+    from pipeline.evaluate import camera_from_world
+
+    _, C = camera_from_world(pose["rvec"], pose["tvec"])
+    view = C / np.linalg.norm(C)
+    light = direction_from_arm_joints(joints[2], joints[3])
+    name = texture_name(cid, light, view)
+    write_exr(Path(t["out"]) / "textures" / f"{name}.exr", tex)
+    timings["rectify_write"] = time.perf_counter() - t2
+    # SNR of the merge on the pixels that see the samples (the texel grid's footprint)
+    region = None
+    try:
+        from pipeline.rectify import project_points
+
+        corners = grid.points()[[0, 0, -1, -1], [0, -1, -1, 0]]
+        uv = project_points(corners, K, dist, np.asarray(pose["rvec"]), np.asarray(pose["tvec"]))
+        import cv2
+
+        region = np.zeros(hdr.value.shape, np.uint8)
+        cv2.fillConvexPoly(region, np.round(uv).astype(np.int32), 1)
+        region = region.astype(bool)
+    except Exception:  # noqa: BLE001  (a pose outside the image: whole-frame SNR)
+        region = None
+    rec.update(name=name, light_dir=light.tolist(), view_dir=view.tolist(),
+               hdr={"snr_gain_db": float(snr_gain_db(None, hdr, noise, region=region)),
+                    "n_saturated": int(hdr.n_saturated)},
+               timings_s=dict(timings, total=time.perf_counter() - t0))
+    return rec
+
+
+def _limit_threads():
+    """One thread per task: the graph's parallelism is across tasks."""
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def _run_tasks(fn, tasks, *, workers, scheduler, progress, desc):
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=not progress, leave=False)
+    results = [None] * len(tasks)
+    if scheduler is None and workers == 0:
+        for k, t in enumerate(tasks):
+            results[k] = fn(t)
+            bar.update()
+    else:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+        try:
+            with Client(scheduler or cluster) as client:
+                futures = client.map(fn, tasks, pure=False)
+                index = {f.key: k for k, f in enumerate(futures)}
+                for fut in as_completed(futures):
+                    results[index[fut.key]] = fut.result()
+                    bar.update()
+        finally:
+            if cluster is not None:
+                cluster.close()
+    bar.close()
+    return results
+
+
+# ---------------------------------------------------------------------------------------------
+# the whole pipeline
+
+
+def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None, options=None, configs=None,
+            progress=True) -> dict:
+    """Process CAPTURE_DIR into BTF_DIR (module docstring); returns the manifest.
+
+    raw_dir: where the configurations' shots are (default CAPTURE_DIR/raw; `rigtwin run` writes
+    them to SESSION_DIR/raw). workers: dask workers of a local cluster (None: one per core; 0:
+    serially in this process). scheduler: address of an existing dask.distributed scheduler.
+    options: overrides of DEFAULTS. configs: configuration ids to process (default all)."""
+    from pipeline.btf_io import write_exr, write_manifest
+    from pipeline.hdr import noise_from_rig
+    from pipeline.intrinsics import calibrate_intrinsics
+    from pipeline.radiometry import calibrate_capture, delta_e_2000, fit_colour
+
+    t_start = time.perf_counter()
+    opts = dict(DEFAULTS, **(options or {}))
+    unknown = set(opts) - set(DEFAULTS)
+    if unknown:
+        raise ProcessError(f"unknown processing options: {', '.join(sorted(unknown))}")
+    cap, out = Path(capture_dir).resolve(), Path(out_dir)
+    raw = Path(raw_dir).resolve() if raw_dir else cap / "raw"
+    meta, rig, scene, grid = _ctx(cap)
+    scale = float(meta["scale"])
+    ids = configuration_ids(raw)
+    if configs is not None:
+        missing = sorted(set(configs) - set(ids))
+        if missing:
+            raise ProcessError(f"configurations {missing} have no shots in {raw}")
+        ids = [i for i in ids if i in set(configs)]
+    if not ids:
+        raise ProcessError(f"{raw}: no primary-light shots (c0000_primary_0.dng ...)")
+    timings, stages = {}, {}
+
+    # 1. intrinsics
+    t0 = time.perf_counter()
+    tpaths = sorted((cap / "calib" / "intrinsics").glob("t*.dng"))
+    if len(tpaths) < 3:
+        raise ProcessError(f"{cap / 'calib' / 'intrinsics'}: {len(tpaths)} target views, need at least 3")
+    tg = scene.target
+    intr = calibrate_intrinsics([_gray_loader(p, opts["demosaic"]) for p in tpaths], pattern=tuple(tg.pattern),
+                                spacing_m=tg.spacing, scale=scale, diameter_m=tg.diameter, distance_m=tuple(tg.distance),
+                                distortion=opts["distortion"], names=[p.name for p in tpaths])
+    K, dist = np.asarray(intr["K"]), np.asarray(intr["dist"])
+    intrinsics = {"K": K.tolist(), "dist": dist.tolist(), "rms_px": float(intr["rms"]),
+                  "per_view_rms_px": [float(x) for x in intr["per_view_rms"]],
+                  "views_used": [tpaths[i].name if isinstance(i, int) else str(i) for i in intr["views_used"]],
+                  "views_failed": [[str(a) for a in v] for v in intr["views_failed"]],
+                  "image_size": list(intr["image_size"]), "distortion": opts["distortion"]}
+    timings["intrinsics"] = time.perf_counter() - t0
+    stages["intrinsics"] = "pipeline.intrinsics.calibrate_intrinsics"
+
+    # 2. radiometry
+    t0 = time.perf_counter()
+    noise = (lambda iso: noise_from_rig(rig, iso, scale))
+    rad, info = calibrate_capture(cap, noise, method=opts["colour"], locations=opts["colour_locations"], scene=scene,
+                                  rig=rig, scale=scale, demosaic_method=opts["demosaic"], hdr_method=opts["hdr"])
+    ref = np.asarray(info["reference_rgb"])
+    methods = {}
+    for m in ("affine_thesis", "finlayson_2015"):
+        try:
+            model = rad.colour if m == opts["colour"] else fit_colour(np.asarray(info["patch_means_dn_s"]), ref, m)
+            from dataclasses import replace
+
+            r2 = rad if m == opts["colour"] else replace(rad, colour=model)
+            fitted = r2.apply(np.asarray(info["patch_means_dn_s"])) * math.pi / r2.cos_incidence
+            de = delta_e_2000(fitted, ref)
+            methods[m] = {"deltaE2000_mean": float(np.mean(de)), "deltaE2000_max": float(np.max(de)),
+                          "fitted_rgb": np.asarray(fitted).tolist()}
+        except RigTwinError as e:
+            methods[m] = {"error": str(e)}
+    chosen = methods[opts["colour"]]
+    colour = {"method": opts["colour"], "deltaE2000_mean": chosen.get("deltaE2000_mean"),
+              "deltaE2000_max": chosen.get("deltaE2000_max"), "reference_rgb": ref.tolist(), "methods": methods,
+              "against": "the colour-science reference of the scene's ColorChecker under its LED (relative to white)"}
+    led = _led_profile(cap, rig, scene, K, dist, noise, opts)
+    timings["radiometry"] = time.perf_counter() - t0
+    stages["radiometry"] = "pipeline.radiometry.calibrate_capture, pipeline.illumination.fit_led_profile"
+
+    # 3. modeling views: frame and pose
+    t0 = time.perf_counter()
+    base = {"capture": str(cap), "K": K.tolist(), "dist": dist.tolist(), "options": opts}
+    height_path = None
+    height_info = None
+    mpaths = sorted((cap / "calib" / "modeling").glob("m*.dng"))
+    if opts["heightfield"] and mpaths:
+        views = _run_tasks(modeling_view_task, [dict(base, path=str(p)) for p in mpaths], workers=workers,
+                           scheduler=scheduler, progress=progress, desc="modeling views")
+        timings["modeling_poses"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        from pipeline.heightfield import reconstruct_height
+        from pipeline.raw import demosaic, read_raw
+
+        ok = [v for v in views if v["pose"] is not None]
+        if len(ok) < 2:
+            raise ProcessError(f"{cap / 'calib' / 'modeling'}: frame found in {len(ok)} of {len(views)} modeling views; "
+                               f"the heightfield needs 2 or more")
+        images, cams = [], []
+        for v in ok:
+            r = read_raw(v["path"])
+            images.append(demosaic(r.cfa, r.pattern, opts["demosaic"]).mean(-1))
+            cams.append((K, dist, np.asarray(v["pose"]["rvec"]), np.asarray(v["pose"]["tvec"])))
+        z0, z1 = (z * 1e-3 for z in opts["height_z_range_mm"])
+        hopts = {} if opts["height_max_views"] is None else {"max_views": opts["height_max_views"]}
+        res = reconstruct_height(images, cams, grid, z_range_m=(z0, z1), n_levels=opts["height_levels"],
+                                 smoothness=opts["height_smoothness"], **hopts)
+        del images
+        h = np.zeros(grid.shape, np.float32)
+        h[res.window] = res.height
+        height_path = out / "height.exr"
+        write_exr(height_path, h)
+        height_info = {"method": res.method, "views_used": len(res.views_used), "modeling_views": len(views),
+                       "frame_failures": [{"path": Path(v["path"]).name, "reason": v["frame"]["reason"]}
+                                          for v in views if v["pose"] is None],
+                       "timings_s": res.timings_s}
+        timings["heightfield"] = time.perf_counter() - t0
+        stages["heightfield"] = f"pipeline.heightfield.reconstruct_height ({res.method})"
+
+    # 4. textures, one task per configuration
+    t0 = time.perf_counter()
+    from pipeline.raw import stack_paths
+
+    tasks = []
+    for cid in ids:
+        primary = [str(p) for p in stack_paths(raw, f"c{cid:04d}_primary")]
+        modeling = raw / f"c{cid:04d}_modeling.dng"
+        if not primary or not modeling.exists():
+            raise ProcessError(f"{raw}: configuration {cid} lacks its primary stack or modeling shot")
+        tasks.append(dict(base, id=cid, primary=primary, modeling=str(modeling), radiometry=rad.to_dict(), led=led,
+                          height=None if height_path is None else str(height_path), out=str(out)))
+    recs = _run_tasks(configuration_task, tasks, workers=workers, scheduler=scheduler, progress=progress,
+                      desc="configurations")
+    timings["textures"] = time.perf_counter() - t0
+    stages["textures"] = "pipeline.process.configuration_task (hdr, radiometry, frame, rectify)"
+    gains = [r["hdr"]["snr_gain_db"] for r in recs if r.get("hdr")]
+    timings["total"] = time.perf_counter() - t_start
+    manifest = {
+        "software": {"name": "btf-rig-twin", "version": VERSION},
+        "capture": str(cap), "raw_dir": str(raw), "options": opts,
+        "units": {"textures": "reflectance: radiance / irradiance on a surface facing the light (f cos theta_l), "
+                              "linear Rec.709, D65-relative", "height": "texel spacings above the sample plane",
+                  "angles_in_names": "degrees, theta from the zenith, phi counter-clockwise from +x"},
+        "grid": grid.to_dict(),
+        "calibration": {"intrinsics": intrinsics, "radiometry": rad.to_dict(), "colour": colour, "led_profile": led,
+                        "radiometry_info": {k: v for k, v in info.items() if k != "patch_means_dn_s"}},
+        "heightfield": height_info,
+        "hdr": {"method": opts["hdr"], "snr_gain_db": float(np.median(gains)) if gains else None},
+        "frame_detect_failures": [{"id": r["id"], "reason": r["frame"]["reason"]} for r in recs if r["pose"] is None],
+        "configurations": recs,
+        "stages": stages,
+        "timings_s": timings,
+        "workers": "serial" if (scheduler is None and workers == 0) else (scheduler or f"local x{workers or os.cpu_count()}"),
+    }
+    write_manifest(out, manifest)
+    return manifest
