@@ -107,8 +107,8 @@ def estimate_noise(flat_pairs, region=None) -> NoiseModel:
     """Photon-transfer estimate from pairs of flat-field shots (same setting, same exposure, at
     two or more signal levels; a pair of dark frames anchors the read noise): per pair the mean
     signal m = mean((a + b) / 2) and the temporal variance v = var(a - b) / 2 over ``region``
-    ((H, W) bool, default all unclipped pixels; per CFA channel means are pooled, which assumes
-    a flat field of one channel's level or equal channel levels), then a least-squares line
+    ((H, W) bool, default all unclipped pixels; the CFA channels are pooled, which is exact in
+    expectation because the variance is linear in the signal), then a least-squares line
     v = m / gain + read^2 + 1/12 weighted by the variance of v (2 v^2 / n).
     ``flat_pairs``: iterable of (RawImage, RawImage)."""
     ms, vs, ns = [], [], []

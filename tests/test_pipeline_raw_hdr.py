@@ -1,12 +1,10 @@
 """Pipeline stages 1-2: raw input (rawpy round trip of the twin's DNGs), demosaicing, and the HDR
 merge checked statistically against the sensor model (mean against expected DN, variance
 against the empirical variance across seeds), with saturated, black and high-ISO extremes."""
-import json
-
 import numpy as np
 import pytest
 
-from pipeline.hdr import (HDRImage, NoiseModel, estimate_noise, merge_stack, noise_from_rig, snr_gain_db)
+from pipeline.hdr import estimate_noise, merge_stack, noise_from_rig, snr_gain_db
 from pipeline.raw import RawImage, demosaic, read_raw, read_stack, stack_paths
 from twin.dng import write_dng
 from twin.errors import RigTwinError
