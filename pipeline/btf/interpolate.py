@@ -44,7 +44,10 @@ def _unit(d):
 
 
 def _angles(samples, queries):
-    return np.arccos(np.clip(queries @ samples.T, -1.0, 1.0))  # (q, m)
+    """(q, m) angles; atan2(|a x b|, a . b) is exact near 0, where arccos(dot) is off by 1e-8."""
+    dot = queries @ samples.T
+    cr = np.linalg.norm(np.cross(queries[:, None, :], samples[None, :, :]), axis=-1)
+    return np.arctan2(cr, dot)
 
 
 def nearest(samples, queries):

@@ -1,0 +1,143 @@
+"""pipeline/btf neural models, export/decode and rigtwin fit on tiny synthetic data (seconds)."""
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from pipeline.btf import dataset as D  # noqa: E402
+from pipeline.btf import neural as N  # noqa: E402
+from pipeline.btf import unified as U  # noqa: E402
+from twin.sampling import fibonacci_hemisphere  # noqa: E402
+
+
+def _tiny(rng, n_views=6, n_lights=10, shape=(6, 6)):
+    """A smooth synthetic BTF: two texel types, a lobe around the mirror direction."""
+    views = fibonacci_hemisphere(n_views)
+    lights = fibonacci_hemisphere(n_lights, 0.4)
+    L = np.repeat(lights[None], n_views, 0).reshape(-1, 3)
+    V = np.repeat(views, n_lights, 0)
+    T = shape[0] * shape[1]
+    kind = rng.integers(0, 2, T)
+    alb = np.where(kind[:, None] == 0, [0.6, 0.2, 0.1], [0.1, 0.3, 0.6])
+    h = (L + V) / np.linalg.norm(L + V, axis=1, keepdims=True)
+    spec = np.exp(-(1 - h[:, 2]) * 20)[:, None] * (0.5 + kind)[None, :]
+    vals = (alb[None] / np.pi * L[:, 2:3, None] + spec[..., None] * 0.2).astype(np.float32)
+    return D.BTFData(vals, L, V, shape, name="tiny")
+
+
+def _fit(data, seed, steps=60):
+    wh = D.fit_whitening(data.values)
+    y = D.preprocess(data.values, wh)
+    N.set_determinism(seed)
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=steps, batch=8, loss_angles=32, width=32))
+    info = net.fit(y, data.light, data.view, np.arange(data.n_texels), seed=seed)
+    return net, y, info
+
+
+def test_neural_shapes_and_determinism(rng):
+    data = _tiny(rng)
+    a, y, ia = _fit(data, 5)
+    b, _, ib = _fit(data, 5)
+    c, _, ic = _fit(data, 6)
+    za, zb = a.encode(y), b.encode(y)
+    assert za.shape == (data.n_texels, 8)
+    assert a.decode(za, data.light[:7], data.view[:7]).shape == (7, data.n_texels, 3)
+    # same seed: bit-identical (deterministic kernels, one thread); other seed: different
+    assert ia["loss"] == ib["loss"] and np.array_equal(za, zb)
+    assert ic["loss"] != ia["loss"]
+
+
+def test_neural_learns(rng):
+    data = _tiny(rng)
+    net, y, info = _fit(data, 0, steps=300)
+    z = net.encode(y)
+    err = np.sqrt(np.mean((net.decode(z, data.light, data.view) - y) ** 2))
+    # whitened data has unit RMS; a fitted model must explain most of it (loose: 300 tiny steps)
+    assert err < 0.6
+
+
+def test_unified_any_number_and_order_of_angles(rng):
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=20, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32))
+    net.fit([data], seed=0)
+    z, mu, sd = net.encode(data.values, data.light, data.view)
+    perm = rng.permutation(data.n_angles)
+    z2, mu2, sd2 = net.encode(data.values[perm], data.light[perm], data.view[perm])
+    # mean over angles: order-invariant up to float32 summation order
+    assert z.shape == (data.n_texels, 32) and np.allclose(z, z2, atol=1e-4) and np.allclose(mu, mu2, atol=1e-5)
+    sub = perm[:12]
+    z3, _, _ = net.encode(data.values[sub], data.light[sub], data.view[sub])
+    assert z3.shape == z.shape and np.all(np.isfinite(z3))
+    rec = net.reconstruct(z, mu, sd, data.light[:5], data.view[:5])
+    assert rec.shape == (5, data.n_texels, 3)
+    rows = U.fraction_curve(net, data, fractions=(0.2, 1.0))
+    assert [r["fraction"] for r in rows] == [0.2, 1.0] and all(np.isfinite(r["rms"]) for r in rows)
+
+
+def test_export_round_trip_and_numpy_decode(rng, tmp_path):
+    from pipeline.btf.export import decode, export_model, load_model
+
+    data = _tiny(rng)
+    net, y, _ = _fit(data, 1)
+    z = net.encode(y)
+    wh = D.fit_whitening(data.values)
+    export_model(tmp_path / "m", net.decoder, z, wh.mean, wh.std, data.shape, {"kind": "neural", "eps": wh.eps})
+    m = load_model(tmp_path / "m")
+    assert m.latents.shape == (6, 6, 8) and m.latents.dtype == np.float16
+    r, c = np.arange(6), np.arange(6)[::-1]
+    t = r * 6 + c
+    got = m.decode(r, c, data.light[t], data.view[t])
+    want = D.postprocess(net.decode(z, data.light[t], data.view[t]), wh)[np.arange(6), t]
+    # half-float latents and whitening maps (11-bit mantissa: relative 5e-4) through a small MLP
+    assert np.allclose(got, want, rtol=2e-2, atol=2e-3)
+    y32 = decode(z[t], data.light[t], data.view[t], m.weights)  # float32 latents: torch == numpy
+    assert np.allclose(y32, net.decode(z, data.light[t], data.view[t])[np.arange(6), t], atol=1e-5)
+
+
+def test_latent_mipmap_of_constant_maps_is_exact(rng):
+    from pipeline.btf.mipmap import latent_mipmap_study
+
+    data = _tiny(rng)
+    net, y, _ = _fit(data, 2)
+    z = np.repeat(net.encode(y)[:1], data.n_texels, 0)  # one latent everywhere: filtering changes nothing
+    wh = D.fit_whitening(data.values)
+    mu, sd = np.full(data.n_texels, wh.mean[0]), np.full(data.n_texels, wh.std[0])
+    rec = lambda a, b, c, l, v: D.postprocess(net.decode(a, l, v), D.Whitening(b, c, wh.eps))  # noqa: E731
+    rows = latent_mipmap_study(rec, z, mu, sd, data.shape, data.light[:4], data.view[:4], levels=2)
+    assert len(rows) == 2 and rows[0]["shape"] == [3, 3] and rows[0]["rms_latent_vs_texture"] < 1e-6
+
+
+def test_fit_btf_metrics_and_determinism(rng, tmp_path):
+    from pipeline.btf.fit import fit_btf
+
+    data = _tiny(rng)
+    cfg = {"steps": 40, "batch": 8, "loss_angles": 32, "width": 32}
+    a = fit_btf(data, "neural", 8, seed=3, train_crop=4, config=cfg, out_dir=tmp_path / "a",
+                baselines=("pca8", "barycentric"))
+    b = fit_btf(data, "neural", 8, seed=3, train_crop=4, config=cfg, baselines=("pca8", "barycentric"))
+    for k in ("rms", "rms_heldout_angles", "compression_ratio", "n_coefficients"):
+        assert a[k] == b[k]
+    assert a["baselines"]["pca8"]["rms"] == b["baselines"]["pca8"]["rms"]
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    for k in ("rms", "rms_heldout_angles", "compression_ratio", "n_coefficients", "train_time_s", "baselines"):
+        assert k in m
+    assert (tmp_path / "a" / "latents.exr").exists() and (tmp_path / "a" / "decoder.npz").exists()
+    p = fit_btf(data, "pca", 4, seed=3, out_dir=tmp_path / "p", baselines=())
+    assert p["n_coefficients"] == 4 * 3 * p["data"]["n_train_configurations"] + 4 * data.n_texels
+
+
+def test_cli_fit_errors(capsys, tmp_path):
+    from rigtwin.cli import main
+
+    code = main(["fit", str(tmp_path / "nothing"), "--out", str(tmp_path / "m")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "neither a BTF_DIR" in err[0]
+    code = main(["fit", "--truth", "scenes/default.yaml", "--latent", "0", "--out", str(tmp_path / "m")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--latent" in err[0]
+    code = main(["study", "sampling", "--patterns", "spiral", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "unknown pattern 'spiral'" in err[0]

@@ -1,0 +1,49 @@
+"""pipeline/btf.truth against twin.render.true_reflectance, and rigtwin fit on the twin's truth."""
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mitsuba")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from twin.scene import load_scene
+
+    return load_scene("scenes/default.yaml")
+
+
+def test_truth_abrdf_matches_true_reflectance(scene, rig):
+    from pipeline.btf.truth import truth_abrdf
+    from twin import render
+    from twin.optics import instrument_pose
+    from twin.scene import slot_placement
+
+    q = np.radians([20.0, 50.0, 200.0, 35.0])
+    full = render.true_reflectance(scene, rig, q, sample=0)
+    c, side = slot_placement(rig, 0)
+    n = scene.samples[0].resolution
+    r, col = 100, 140
+    p = np.array([c[0] + (col + 0.5) * side / n - side / 2, c[1] + (r + 0.5) * side / n - side / 2, 0.0])
+    Cc, _ = instrument_pose(rig, scene, q, "camera")
+    Cl, _ = instrument_pose(rig, scene, q, "light")
+    # directions from the texel's point (height < 0.2 mm: below 1e-3 deg at 757 mm) to the instruments
+    v = (Cc - p) / np.linalg.norm(Cc - p)
+    lgt = (Cl - p) / np.linalg.norm(Cl - p)
+    got = truth_abrdf(scene, rig, 0, lgt[None], v[None], window=(slice(r, r + 1), slice(col, col + 1)))[0, 0, 0]
+    # same BSDF evaluation in float32; only the height-induced direction change differs
+    assert np.allclose(got, full[r, col], rtol=1e-3, atol=1e-6)
+
+
+def test_cli_fit_pca_on_truth(tmp_path, capsys):
+    from rigtwin.cli import main
+
+    code = main(["fit", "--truth", "scenes/default.yaml", "--pattern", "fibonacci", "--crop", "8", "--train-crop", "0",
+                 "--model", "pca", "--latent", "4", "--out", str(tmp_path / "m"), "--no-progress"])
+    assert code == 0
+    m = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    # fibonacci default: 40 views x 40 lights, minus those below 5 deg and occluded pairs
+    assert m["data"]["n_configurations"] > 1000 and m["data"]["shape"] == [8, 8]
+    assert 0 < m["rms"] < m["baselines"]["interp_nearest"]["rms_heldout_angles"] * 5
+    assert m["baselines"]["pca16"]["rms"] <= m["baselines"]["pca8"]["rms"] + 1e-9  # more components never worse
