@@ -28,6 +28,7 @@ def add_parser(sub, name):
     p.add_argument("--steps", type=int, help="neural / unified optimiser steps")
     p.add_argument("--reference", type=int, default=1000, help="sampling: reference (light, view) pairs")
     p.add_argument("--variants", type=int, default=3, help="unified: training variants per material kind")
+    p.add_argument("--neural-steps", type=int, default=3000, help="unified: steps of each per-material neural(8) reference")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
 
@@ -66,6 +67,6 @@ def run(args) -> int:
         print(f"{Path(args.out).resolve() / 'angular.json'}, angular.png")
     else:
         res = S.unified_study(args.scene, args.out, crop=args.crop or 24, n_per_kind=args.variants,
-                              steps=args.steps or 3000, seed=args.seed, progress=prog)
+                              steps=args.steps or 3000, neural_steps=args.neural_steps, seed=args.seed, progress=prog)
         print(f"{Path(args.out).resolve() / 'unified.json'}, unified_fractions.png")
     return 0

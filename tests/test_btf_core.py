@@ -129,3 +129,27 @@ def test_pca_interpolated_equals_interpolated_reconstruction(rng):
     W = I.pair_weights(L, V, lights[:5] * [1, -1, 1], views[1:6], "barycentric")
     # linearity: interpolating V = interpolating the decoded textures (float32 data)
     assert np.allclose(m.at(W), I.interpolate(m.reconstruct(), W), atol=1e-5)
+
+
+def test_load_btf_dir(tmp_path, rng):
+    from pipeline import btf_io
+
+    views = fibonacci_hemisphere(3)
+    lights = fibonacci_hemisphere(4, 0.5)
+    recs, imgs = [], []
+    for i, (v, lgt) in enumerate((v, lgt) for v in views for lgt in lights):
+        img = rng.uniform(0, 1, (5, 6, 3)).astype(np.float32)
+        if i == 3:
+            img[0, 0] = np.nan  # outside the image: dropped from a window that contains it
+        name = btf_io.texture_name(i, lgt, v)
+        btf_io.write_exr(tmp_path / "textures" / f"{name}.exr", img)
+        recs.append({"id": i, "name": name, "light_dir": lgt.tolist(), "view_dir": v.tolist()})
+        imgs.append(img)
+    btf_io.write_manifest(tmp_path, {"grid": {"shape": [5, 6]}, "configurations": recs})
+    d = D.load_btf_dir(tmp_path)
+    assert d.n_angles == 11 and d.shape == (5, 6) and 3 not in d.source["ids"]
+    assert np.array_equal(d.values[0], imgs[0].reshape(-1, 3))  # float32 EXR: lossless
+    assert np.allclose(d.light[1], lights[1]) and np.allclose(d.view[5], views[1])
+    w = D.load_btf_dir(tmp_path, window=(slice(1, 4), slice(2, 6)))
+    assert w.n_angles == 12 and w.shape == (3, 4)
+    assert np.array_equal(w.values[3], imgs[3][1:4, 2:6].reshape(-1, 3))
