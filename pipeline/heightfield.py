@@ -164,15 +164,15 @@ def _resample(h, D_from: int, D_to: int, shape_to):
     return map_coordinates(h, [rr, cc], order=1, mode="nearest")
 
 
-def _select_views(cameras, min_elevation, max_views):
-    """Views whose centre lies at least ``min_elevation`` above the holder plane (seen from the
-    origin); at most ``max_views`` of them by farthest-point sampling of the view directions,
-    starting from the highest view."""
+def _select_views(cameras, min_elevation, max_views, max_elevation=math.pi / 2):
+    """Views whose centre lies between ``min_elevation`` and ``max_elevation`` above the holder
+    plane (seen from the origin); at most ``max_views`` of them by farthest-point sampling of the
+    view directions, starting from the highest view."""
     dirs, idx = [], []
     for i, (_K, _d, rvec, tvec) in enumerate(cameras):
         C = _camera_centre(rvec, tvec)
         v = C / np.linalg.norm(C)
-        if math.asin(max(-1.0, min(1.0, v[2]))) >= min_elevation:
+        if min_elevation <= math.asin(max(-1.0, min(1.0, v[2]))) <= max_elevation:
             dirs.append(v)
             idx.append(i)
     if max_views is None or len(idx) <= max_views:
@@ -275,7 +275,7 @@ def _subdepth(cost, labels):
 
 def roy_1999(images, cameras, grid: TexelGrid, *, z_range_m, n_levels, smoothness, coarse_to_fine, window,
              n_depths=17, band_shrink=0.5, patch_radius=1, contrast_floor=0.02, prior_weight=1e-3,
-             min_elevation_rad=0.0, max_views=None, subdepth=True, keep_cost=False):
+             min_elevation_rad=0.0, max_elevation_rad=math.pi / 2, max_views=None, subdepth=True, keep_cost=False):
     """Roy's max-flow stereo ([Roy99], thesis 3.2.3) on the texel grid, coarse to fine."""
     t_start = time.perf_counter()
     L = n_levels if coarse_to_fine else 1
@@ -288,10 +288,10 @@ def roy_1999(images, cameras, grid: TexelGrid, *, z_range_m, n_levels, smoothnes
     n_depths = int(n_depths) | 1  # odd: the previous level's answer is one of the candidates
     if n_depths < 3:
         raise RigTwinError(f"heightfield: n_depths must be >= 3, got {n_depths}")
-    views = _select_views(cameras, min_elevation_rad, max_views)
+    views = _select_views(cameras, min_elevation_rad, max_views, max_elevation_rad)
     if len(views) < 2:
-        raise RigTwinError(f"heightfield: {len(views)} view(s) above min_elevation_rad={min_elevation_rad:.3f}; "
-                           "stereo needs at least 2")
+        raise RigTwinError(f"heightfield: {len(views)} view(s) between min_elevation_rad={min_elevation_rad:.3f} and "
+                           f"max_elevation_rad={max_elevation_rad:.3f}; stereo needs at least 2")
     imgs = [_grey(images[i]) for i in views]
     cams = [tuple(np.asarray(a, float) for a in cameras[i]) for i in views]
     half = (zmax - zmin) / 2
@@ -373,7 +373,8 @@ def reconstruct_height(images, cameras, grid: TexelGrid, z_range_m=(-1e-3, 1e-3)
     one per level, cost units per texel of height difference between 4-neighbours.
     window: None (whole grid), a sample index, or (row slice, column slice).
     options (method roy_1999): n_depths (17, made odd), band_shrink (0.5), patch_radius (1: 3x3),
-    contrast_floor (0.02), prior_weight (1e-3), min_elevation_rad (0), max_views (None: all),
+    contrast_floor (0.02), prior_weight (1e-3), min_elevation_rad (0), max_elevation_rad (pi/2),
+    max_views (None: all),
     subdepth (True), keep_cost (False)."""
     if method not in HEIGHT_METHODS:
         raise RigTwinError(f"heightfield: unknown method {method!r}; known: {sorted(HEIGHT_METHODS)}")
