@@ -280,6 +280,39 @@ def test_true_reflectance_of_a_lambertian(rig, variant):
     assert np.allclose(f.reshape(-1, 3), (0.5 / np.pi * cos_l)[:, None], rtol=1e-4)  # float32 BSDF
 
 
+def test_supersampled_truth_is_the_rendered_mean(scene, rig, jit_variant):
+    """The shantung's glossy threads: the render (direct light only, true pose and heights,
+    lens off) averaged over the sample against the truth's mean. The centre-only truth misses
+    the mean over each texel's interpolated normals and maps by several per cent in the
+    specular-dominated blue channel; 4 x 4 rays per texel agree within 1 % (16 spp x the
+    pixels of the sample: Monte Carlo noise of the mean well under 0.1 %; the rest is the
+    pixel footprint at the sample's edges)."""
+    from dataclasses import replace
+
+    from pipeline.grid import holder_grid
+    from pipeline.rectify import rectify
+    from twin.optics import instrument_pose, rvec_tvec
+
+    sc = replace(scene, max_depth=2)
+    q = np.radians([0.0, 80.9, 90.0, 80.9])
+    img = R.render_radiance(sc, rig, q, scale=1 / 8, spp=16, seed=3, variant=jit_variant, lens=False)
+    cam = camera_model(rig, sc, 1 / 8)
+    C, Rw = camera_pose(rig, sc, q)
+    g = holder_grid(rig, sc)
+    h = np.zeros(g.shape)
+    h[g.sample_window(0)] = sc.samples[0].maps["height"] / g.spacing
+    tex = rectify(img, cam.K, np.array(cam.dist), *rvec_tvec(C, Rw), g, height=h)[g.sample_window(0)]
+    P = g.points(h)[g.sample_window(0)].reshape(-1, 3)
+    L, _ = instrument_pose(rig, sc, q, "light")
+    n = (L - P) / np.linalg.norm(L - P, axis=1, keepdims=True)
+    E = R.led_irradiance(sc, rig, q, P, n).reshape(tex.shape[:2])
+    est = np.nanmean((tex / (E[..., None] * R.illuminant_rgb(sc.led.spectrum))).reshape(-1, 3), 0)
+    centre = R.true_reflectance(sc, rig, q, 0, variant=jit_variant).reshape(-1, 3).mean(0)
+    mean4 = R.true_reflectance(sc, rig, q, 0, variant=jit_variant, supersample=4).reshape(-1, 3).mean(0)
+    assert np.all(np.abs(est / mean4 - 1) < 0.01), (est / mean4, est / centre)
+    assert abs(est[2] / centre[2] - 1) > 0.03  # the centre-only truth is visibly off
+
+
 def test_svbrdf_sampling_agrees_with_eval(scene, rig, variant):
     """The BSDF's importance sampling and its eval/pdf describe the same function: the
     reflected energy estimated both ways agrees, and pdf integrates to 1 (Monte Carlo, 2^16)."""

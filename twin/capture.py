@@ -37,6 +37,9 @@ _KIND_CODE = {"modeling": 1, "primary": 2, "dark": 3, "intrinsics": 4, "colorche
 # 60 deg on the other side: joint vector (camera_rail, camera_incl, light_rail, light_incl), deg
 REFERENCE_Q_DEG = (0.0, 60.0, 180.0, 87.0)
 _CACHE = {}
+# rays per texel side for the true reflectance (twin.render.true_reflectance): the texel's mean,
+# not its centre; 4 x 4 brings a glossy sample's truth within 0.3 % of the renders' mean
+TRUTH_SUPERSAMPLE = 4
 
 
 def _rng(seed, kind, key) -> np.random.Generator:
@@ -125,7 +128,7 @@ def _truth(rig, scene, scale, configs, out, progress):
         q = np.asarray(c["joints"], float)
         records.append({"id": c["id"], "joints": q.tolist(), "view_dir": c["view_dir"], "light_dir": c["light_dir"],
                         "poses": poses_truth(scene, rig, q), "frame_targets": frame_target_truth(scene, rig, q, scale)})
-        refl = {f"s{i}": true_reflectance(scene, rig, q, sample=i).astype(np.float32) for i in range(len(scene.samples))}
+        refl = {f"s{i}": true_reflectance(scene, rig, q, sample=i, supersample=TRUTH_SUPERSAMPLE).astype(np.float32) for i in range(len(scene.samples))}
         with fileio.atomic_path(truth / "reflectance" / f"c{c['id']:04d}.npz") as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, **refl)
@@ -167,8 +170,11 @@ def task_base(rig_path, scene_path, out, *, scale, spp, seed, variant, iso):
 
 
 def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=16, configs=None, seed=0,
-             variant=None, iso=100.0, calibration=True, modeling_views=None, scheduler=None, progress=True) -> dict:
-    """Render the plan's configurations (and the calibration sets) into CAPTURE_DIR; returns capture.json."""
+             variant=None, iso=100.0, calibration=True, modeling_views=None, scheduler=None, progress=True,
+             render_configurations=True) -> dict:
+    """Render the plan's configurations (and the calibration sets) into CAPTURE_DIR; returns capture.json.
+    ``render_configurations=False`` writes the calibration sets and the configurations' truth
+    only (their photos then come from `rigtwin run --camera twin`, which writes the same bytes)."""
     from tqdm import tqdm
 
     from twin.render import choose_variant
@@ -205,7 +211,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
     p = rig.protocol
     base = task_base(rig_path, scene_path, out, scale=scale, spp=spp, seed=seed, variant=variant, iso=iso)
     tasks = []
-    for c in chosen:
+    for c in chosen if render_configurations else []:
         states = configuration_states(rig, c["id"])
         tasks.append(dict(base, key=c["id"], id=c["id"], q=c["joints"], out=str(out / "raw"), states=states))
     if calibration:
@@ -261,6 +267,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
         "rig": str(rig_path), "rig_sha256": rig.sha256, "seed": seed, "variant": variant, "scale": scale,
         "spp": spp, "iso": iso, "image_size": [sensor.width_px, sensor.height_px],
         "n_configurations": len(chosen), "configuration_ids": [c["id"] for c in chosen],
+        "configurations_rendered": bool(render_configurations),
         "n_shots": len(files), "shots_sha256": digest.hexdigest(),
         "timings": {"render_and_sensor_s": t_render, "render_s": sum(r["render_s"] for r in results),
                     "sensor_and_write_s": sum(r["sensor_s"] for r in results), "truth_s": t_truth,

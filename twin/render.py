@@ -846,34 +846,47 @@ def led_irradiance(scene: Scene, rig, q, points, normals=None) -> np.ndarray:
     return I * cos_i / r ** 2
 
 
-def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None = None) -> np.ndarray:
+def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None = None,
+                     supersample: int = 1) -> np.ndarray:
     """(n, n, 3) true reflectance of every texel of ``scene.samples[sample]`` at configuration q:
     f(w_view, w_light) cos(theta_light) of the same BSDF object Mitsuba renders, evaluated at the
-    texel's point on the heightfield (a vertical ray through the texel centre) in its shading
-    frame, with the directions to the true camera centre and LED position. Local reflection
-    only: heightfield shadowing, masking and interreflection are not included (they are in the
-    renders). RGB variants; thesis units: radiance / irradiance on a surface facing the light."""
+    texel's point on the heightfield (a vertical ray through the texel) in its shading frame,
+    with the directions to the true camera centre and LED position. ``supersample`` k averages
+    k x k vertical rays spread over the texel's square (1: its centre only): the mesh
+    interpolates normals and maps between texel centres, and a glossy lobe's mean over the
+    texel differs from its value at the centre (shantung: by 5-10 % in the specular-dominated
+    blue channel). Local reflection only: heightfield shadowing, masking and interreflection
+    are not included (they are in the renders). RGB variants; thesis units: radiance /
+    irradiance on a surface facing the light."""
     import drjit as dr
 
     v = choose_variant(variant, False)
     if "spectral" in v:
         raise RenderError("true_reflectance: use an RGB variant")
+    if not (isinstance(supersample, int) and supersample >= 1):
+        raise RenderError(f"true_reflectance: supersample must be a positive integer, got {supersample!r}")
     mi = _use_variant(v)
     s = scene.samples[sample]
     b = _built(mi, scene, rig, "samples", "led", 0)
     centre, side = slot_placement(rig, s.slot)
-    n = s.resolution
-    g = (np.arange(n) + 0.5) * (side / n) - side / 2
-    x, y = np.meshgrid(centre[0] + g, centre[1] + g)
-    o = mi.Point3f(mi.Float(x.ravel() + 1e-7), mi.Float(y.ravel() + 1e-7), mi.Float(np.full(n * n, 0.05)))
-    si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
+    n, k = s.resolution, supersample
+    d = side / n
     Cc, _ = instrument_pose(rig, scene, q, "camera")
     Cl, _ = instrument_pose(rig, scene, q, "light")
-    si.wi = si.to_local(dr.normalize(mi.Point3f(*map(float, Cc)) - si.p))
-    wo = si.to_local(dr.normalize(mi.Point3f(*map(float, Cl)) - si.p))
-    ok = si.is_valid() & (si.shape == b.meshes[s.name])
-    val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, wo, ok)
-    return np.stack([np.array(val[c], np.float32) for c in range(3)], -1).reshape(n, n, 3)
+    acc = np.zeros((n * n, 3), np.float64)
+    g = (np.arange(n) + 0.5) * d - side / 2
+    for j in range(k):
+        for i in range(k):
+            ox, oy = ((i + 0.5) / k - 0.5) * d, ((j + 0.5) / k - 0.5) * d
+            x, y = np.meshgrid(centre[0] + g + ox, centre[1] + g + oy)
+            o = mi.Point3f(mi.Float(x.ravel() + 1e-7), mi.Float(y.ravel() + 1e-7), mi.Float(np.full(n * n, 0.05)))
+            si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
+            si.wi = si.to_local(dr.normalize(mi.Point3f(*map(float, Cc)) - si.p))
+            wo = si.to_local(dr.normalize(mi.Point3f(*map(float, Cl)) - si.p))
+            ok = si.is_valid() & (si.shape == b.meshes[s.name])
+            val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, wo, ok)
+            acc += np.stack([np.array(val[c], np.float64) for c in range(3)], -1)
+    return (acc / (k * k)).astype(np.float32).reshape(n, n, 3)
 
 
 def true_heightfield(scene: Scene, rig, sample: int = 0) -> np.ndarray:
