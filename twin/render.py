@@ -873,20 +873,20 @@ def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None 
     d = side / n
     Cc, _ = instrument_pose(rig, scene, q, "camera")
     Cl, _ = instrument_pose(rig, scene, q, "light")
-    acc = np.zeros((n * n, 3), np.float64)
     g = (np.arange(n) + 0.5) * d - side / 2
-    for j in range(k):
-        for i in range(k):
-            ox, oy = ((i + 0.5) / k - 0.5) * d, ((j + 0.5) / k - 0.5) * d
-            x, y = np.meshgrid(centre[0] + g + ox, centre[1] + g + oy)
-            o = mi.Point3f(mi.Float(x.ravel() + 1e-7), mi.Float(y.ravel() + 1e-7), mi.Float(np.full(n * n, 0.05)))
-            si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
-            si.wi = si.to_local(dr.normalize(mi.Point3f(*map(float, Cc)) - si.p))
-            wo = si.to_local(dr.normalize(mi.Point3f(*map(float, Cl)) - si.p))
-            ok = si.is_valid() & (si.shape == b.meshes[s.name])
-            val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, wo, ok)
-            acc += np.stack([np.array(val[c], np.float64) for c in range(3)], -1)
-    return (acc / (k * k)).astype(np.float32).reshape(n, n, 3)
+    off = ((np.arange(k) + 0.5) / k - 0.5) * d
+    ox, oy = (a.ravel() for a in np.meshgrid(off, off))
+    x, y = np.meshgrid(centre[0] + g, centre[1] + g)
+    X = (x.ravel()[None, :] + ox[:, None]).ravel()  # (k k, n n): one launch for every ray
+    Y = (y.ravel()[None, :] + oy[:, None]).ravel()
+    o = mi.Point3f(mi.Float(X + 1e-7), mi.Float(Y + 1e-7), mi.Float(np.full(X.size, 0.05)))
+    si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
+    si.wi = si.to_local(dr.normalize(mi.Point3f(*map(float, Cc)) - si.p))
+    wo = si.to_local(dr.normalize(mi.Point3f(*map(float, Cl)) - si.p))
+    ok = si.is_valid() & (si.shape == b.meshes[s.name])
+    val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, wo, ok)
+    f = np.stack([np.array(val[c], np.float64) for c in range(3)], -1).reshape(k * k, n * n, 3).mean(0)
+    return f.astype(np.float32).reshape(n, n, 3)
 
 
 def true_heightfield(scene: Scene, rig, sample: int = 0) -> np.ndarray:
