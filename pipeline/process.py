@@ -29,6 +29,7 @@ from twin import fileio
 from twin.errors import RigTwinError
 
 VERSION = "0.1.0"
+CAMERA_DISTANCE_M = 0.902  # nominal camera-holder distance: sizes the modeling views' binning
 
 
 class ProcessError(RigTwinError):
@@ -386,24 +387,36 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
         if len(ok) < 2:
             raise ProcessError(f"{cap / 'calib' / 'modeling'}: frame found in {len(ok)} of {len(views)} modeling views; "
                                f"the heightfield needs 2 or more")
+        # images binned to about a texel per pixel (memory: 70 full-resolution views would be 14 GB)
+        fbin = 2 ** int(max(0, math.floor(math.log2(grid.spacing * K[0, 0] / CAMERA_DISTANCE_M))))
+        Kb = K.copy()
+        Kb[:2, :2] /= fbin
+        Kb[:2, 2] = (K[:2, 2] + 0.5) / fbin - 0.5
         images, cams = [], []
         for v in ok:
             r = read_raw(v["path"])
-            images.append(demosaic(r.cfa, r.pattern, opts["demosaic"]).mean(-1))
-            cams.append((K, dist, np.asarray(v["pose"]["rvec"]), np.asarray(v["pose"]["tvec"])))
+            img = demosaic(r.cfa, r.pattern, opts["demosaic"]).mean(-1)
+            if fbin > 1:
+                H, W = (img.shape[0] // fbin) * fbin, (img.shape[1] // fbin) * fbin
+                img = img[:H, :W].reshape(H // fbin, fbin, W // fbin, fbin).mean(axis=(1, 3))
+            images.append(img.astype(np.float32))
+            cams.append((Kb, dist, np.asarray(v["pose"]["rvec"]), np.asarray(v["pose"]["tvec"])))
         z0, z1 = (z * 1e-3 for z in opts["height_z_range_mm"])
         hopts = {} if opts["height_max_views"] is None else {"max_views": opts["height_max_views"]}
-        res = reconstruct_height(images, cams, grid, z_range_m=(z0, z1), n_levels=opts["height_levels"],
-                                 smoothness=opts["height_smoothness"], **hopts)
-        del images
         h = np.zeros(grid.shape, np.float32)
-        h[res.window] = res.height
+        per_sample = []
+        windows = range(len(grid.windows)) if grid.windows else [None]
+        for w in windows:  # one graph per sample: a 256^2 x 17 graph takes ~0.25 GB, the whole grid 4x that
+            res = reconstruct_height(images, cams, grid, z_range_m=(z0, z1), n_levels=opts["height_levels"],
+                                     smoothness=opts["height_smoothness"], window=w, **hopts)
+            h[res.window] = res.height
+            per_sample.append({"window": w, "views_used": len(res.views_used), "timings_s": res.timings_s})
+        del images
         height_path = out / "height.exr"
         write_exr(height_path, h)
-        height_info = {"method": res.method, "views_used": len(res.views_used), "modeling_views": len(views),
+        height_info = {"method": res.method, "per_sample": per_sample, "modeling_views": len(views), "binning": fbin,
                        "frame_failures": [{"path": Path(v["path"]).name, "reason": v["frame"]["reason"]}
-                                          for v in views if v["pose"] is None],
-                       "timings_s": res.timings_s}
+                                          for v in views if v["pose"] is None]}
         timings["heightfield"] = time.perf_counter() - t0
         stages["heightfield"] = f"pipeline.heightfield.reconstruct_height ({res.method})"
 

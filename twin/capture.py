@@ -115,7 +115,7 @@ def run_task(task) -> dict:
     return {"key": task["key"], "files": files, **timings}
 
 
-def _truth(rig, scene, scale, configs, out, progress):
+def _truth(rig, scene, scale, configs, out, progress, supersample=TRUTH_SUPERSAMPLE):
     from twin.render import camera_truth, frame_target_truth, poses_truth, true_heightfield, true_reflectance
 
     truth = out / "truth"
@@ -128,7 +128,8 @@ def _truth(rig, scene, scale, configs, out, progress):
         q = np.asarray(c["joints"], float)
         records.append({"id": c["id"], "joints": q.tolist(), "view_dir": c["view_dir"], "light_dir": c["light_dir"],
                         "poses": poses_truth(scene, rig, q), "frame_targets": frame_target_truth(scene, rig, q, scale)})
-        refl = {f"s{i}": true_reflectance(scene, rig, q, sample=i, supersample=TRUTH_SUPERSAMPLE).astype(np.float32) for i in range(len(scene.samples))}
+        refl = {f"s{i}": true_reflectance(scene, rig, q, sample=i, supersample=supersample).astype(np.float32)
+                for i in range(len(scene.samples))}
         with fileio.atomic_path(truth / "reflectance" / f"c{c['id']:04d}.npz") as tmp:
             with open(tmp, "wb") as f:
                 np.savez_compressed(f, **refl)
@@ -171,7 +172,7 @@ def task_base(rig_path, scene_path, out, *, scale, spp, seed, variant, iso):
 
 def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=16, configs=None, seed=0,
              variant=None, iso=100.0, calibration=True, modeling_views=None, scheduler=None, progress=True,
-             render_configurations=True) -> dict:
+             render_configurations=True, truth_supersample=TRUTH_SUPERSAMPLE) -> dict:
     """Render the plan's configurations (and the calibration sets) into CAPTURE_DIR; returns capture.json.
     ``render_configurations=False`` writes the calibration sets and the configurations' truth
     only (their photos then come from `rigtwin run --camera twin`, which writes the same bytes)."""
@@ -248,7 +249,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
     t_render = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    _truth(rig, scene, scale, chosen, out, bar)
+    _truth(rig, scene, scale, chosen, out, bar, truth_supersample)
     if calibration:
         fileio.write_json(out / "truth" / "target_poses.json", np.asarray(target_poses(scene, rig)).tolist())
         fileio.write_json(out / "truth" / "calibration.json", {
@@ -265,7 +266,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
     capture = {
         "scene": str(scene_path), "scene_sha256": scene_hash, "plan": str(plan_dir.resolve()),
         "rig": str(rig_path), "rig_sha256": rig.sha256, "seed": seed, "variant": variant, "scale": scale,
-        "spp": spp, "iso": iso, "image_size": [sensor.width_px, sensor.height_px],
+        "spp": spp, "iso": iso, "truth_supersample": truth_supersample, "image_size": [sensor.width_px, sensor.height_px],
         "n_configurations": len(chosen), "configuration_ids": [c["id"] for c in chosen],
         "configurations_rendered": bool(render_configurations),
         "n_shots": len(files), "shots_sha256": digest.hexdigest(),

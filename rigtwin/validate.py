@@ -1,0 +1,343 @@
+"""`rigtwin validate`: one command from protocol to error report.
+
+Stages, each in its own subfolder of DIR, each skipped when its inputs did not change
+(rigtwin.stages):
+  plan/      rigtwin plan: reachability, order, collisions, duration, data volume
+  simulate/  rigtwin simulate: the calibration sets and the ground truth of every configuration
+             (the configurations' own photos come from the run stage's twin camera)
+  run/       rigtwin run: the plan on the emulated Dynamixel bus, the twin camera shooting each
+             stop (DNG + JSON per shot in run/raw, the same bytes `simulate` would write)
+  process/   rigtwin process: the capture (simulate/ + run/raw) to a rectified BTF
+  fit/       rigtwin fit: neural model against PCA on the BTF
+  evaluate/  rigtwin evaluate: every error against the truth
+then DIR/summary.json (every figure under its stage's name, time per stage) and DIR/report.html.
+``--thresholds FILE`` (YAML figure -> bound; a figure is a dotted path into summary.json, or a
+bare EVAL_JSON / plan.json / metrics.json key) makes the exit code 1 when a figure exceeds
+its bound (or falls below a bound written ``{min: x}``).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from twin import fileio
+from twin.errors import RigTwinError
+
+
+@dataclass(frozen=True)
+class Preset:
+    """What a preset sets; every field is an input of the stage that uses it."""
+    name: str
+    n_views: int | None          # thesis/fibonacci patterns: view count (None: the pattern's default)
+    n_lights: int | None         # thesis/fibonacci patterns: light count
+    grid_n: int | None           # grid pattern: points across
+    scale: float                 # image scale (1 = 8688 x 5792)
+    spp: int                     # samples per pixel
+    modeling_views: int | None   # heightfield views (None: the rig's protocol, 70)
+    time_scale: float            # virtual seconds per real second of the emulated run
+    workers: int | None          # dask workers of the processing (None: the machine's cores)
+    fit_latent: int              # latent size of the neural model
+    fit_crop: int                # texels across the fitted crop of each sample
+    fit_epochs: int | None       # training length (None: the fit command's default)
+    truth_supersample: int       # rays per texel side of the true reflectance (twin.capture)
+    seed: int = 0
+
+
+PRESETS = {
+    # a few dozen configurations at 1/16 scale: minutes on 2 cores
+    "ci": Preset("ci", n_views=8, n_lights=4, grid_n=4, scale=1 / 16, spp=4, modeling_views=24, time_scale=200.0,
+                 workers=None, fit_latent=8, fit_crop=24, fit_epochs=None, truth_supersample=2),
+    # the thesis protocol at full scale: a workstation or a cluster (--scheduler)
+    "full": Preset("full", n_views=None, n_lights=None, grid_n=None, scale=1.0, spp=64, modeling_views=None,
+                   time_scale=1.0, workers=None, fit_latent=8, fit_crop=128, fit_epochs=None, truth_supersample=4),
+}
+
+
+def load_thresholds(path) -> dict:
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except OSError as e:
+        raise RigTwinError(f"--thresholds {path}: cannot read ({e.strerror})") from None
+    except yaml.YAMLError as e:
+        raise RigTwinError(f"--thresholds {path}: not valid YAML ({e})") from None
+    if not isinstance(data, dict) or not data:
+        raise RigTwinError(f"--thresholds {path}: expected a mapping figure -> bound")
+    out = {}
+    for k, v in data.items():
+        if isinstance(v, dict):
+            if set(v) - {"min", "max"} or not v:
+                raise RigTwinError(f"--thresholds {path}: {k}: expected a number or {{min: x}} / {{max: x}}")
+            bounds = v
+        else:
+            bounds = {"max": v}
+        for b, x in bounds.items():
+            if not isinstance(x, (int, float)) or isinstance(x, bool) or not math.isfinite(x):
+                raise RigTwinError(f"--thresholds {path}: {k}: bound {b} must be a finite number, got {x!r}")
+        out[str(k)] = {b: float(x) for b, x in bounds.items()}
+    return out
+
+
+def lookup(summary: dict, name: str):
+    """A figure of summary.json by dotted path ('evaluate.reproj_rms_px') or bare key, searched
+    in the stages' figures in order (evaluate, fit, plan, process, run, simulate)."""
+    node = summary
+    parts = name.split(".")
+    try:
+        for p in parts:
+            node = node[int(p)] if isinstance(node, list) else node[p]
+        return node
+    except (KeyError, IndexError, ValueError, TypeError):
+        pass
+    for stage in ("evaluate", "fit", "plan", "process", "run", "simulate"):
+        figs = summary.get("stages", {}).get(stage, {}).get("figures", {})
+        node = figs
+        try:
+            for p in parts:
+                node = node[int(p)] if isinstance(node, list) else node[p]
+            return node
+        except (KeyError, IndexError, ValueError, TypeError):
+            continue
+    raise KeyError(name)
+
+
+def check_thresholds(summary: dict, thresholds: dict) -> list:
+    """Failing figures: [(name, value, bound text)]; a missing or non-numeric figure fails."""
+    fails = []
+    for name, bounds in thresholds.items():
+        try:
+            v = lookup(summary, name)
+        except KeyError:
+            fails.append((name, None, "figure not in summary.json"))
+            continue
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            fails.append((name, v, "not a finite number"))
+            continue
+        if "max" in bounds and v > bounds["max"]:
+            fails.append((name, v, f"max {bounds['max']:g}"))
+        if "min" in bounds and v < bounds["min"]:
+            fails.append((name, v, f"min {bounds['min']:g}"))
+    return fails
+
+
+@dataclass
+class Settings:
+    rig: str
+    scene: str
+    pattern: str
+    preset: Preset
+    out: Path
+    directions: str | None = None
+    scheduler: str | None = None
+    thresholds: str | None = None
+    progress: bool = True
+    log: object = field(default=print)
+
+
+def _file_sha(path) -> str:
+    from rigtwin.stages import sha256_files
+
+    return sha256_files([path])
+
+
+def stage_plan(s: Settings):
+    from twin.rig import load_rig
+    from twin.sampling import make_pattern
+
+    rig = load_rig(s.rig)
+    p = s.preset
+    counts = {"thesis": dict(n_views=p.n_views, n_lights=p.n_lights), "fibonacci": dict(n_views=p.n_views, n_lights=p.n_lights),
+              "grid": dict(grid_n=p.grid_n)}.get(s.pattern, {})
+    opts = dict(counts, directions=s.directions)
+    inputs = {"rig_sha256": rig.sha256, "pattern": s.pattern, "options": opts,
+              "directions_sha256": _file_sha(s.directions) if s.directions else None}
+
+    def work(d):
+        from twin.plan import make_plan
+        from twin.plan_report import write_plan
+
+        res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
+        plan, _ = write_plan(d, res)
+        return {"n_configurations": plan["n_configurations"]}
+
+    from rigtwin.stages import run_stage, sha256_files
+
+    return run_stage("plan", s.out, inputs, work, lambda d: sha256_files([d / "plan.json", d / "trajectory.npz"]), s.log)
+
+
+def stage_simulate(s: Settings, plan):
+    from twin.capture import simulate
+    from twin.scene import load_scene
+
+    p = s.preset
+    scene = load_scene(s.scene)
+    inputs = {"plan": plan.outputs_sha256, "scene_sha256": scene.sha256, "scale": p.scale, "spp": p.spp, "seed": p.seed,
+              "modeling_views": p.modeling_views, "truth_supersample": p.truth_supersample}
+
+    def work(d):
+        cap = simulate(s.scene, plan.dir, d, rig_path=s.rig, scale=p.scale, spp=p.spp, seed=p.seed,
+                       modeling_views=p.modeling_views, scheduler=s.scheduler, progress=s.progress,
+                       render_configurations=False, truth_supersample=p.truth_supersample)
+        return {"n_shots": cap["n_shots"], "render_s": cap["timings"]["render_s"]}
+
+    from rigtwin.stages import run_stage, sha256_tree
+
+    return run_stage("simulate", s.out, inputs, work,
+                     lambda d: sha256_tree(d, exclude=("stage.json", "capture.json")), s.log)
+
+
+def stage_run(s: Settings, plan):
+    from firmware_bridge.emulator import Emulator
+    from firmware_bridge.executor import execute
+    from twin.rig import load_rig
+    from twin.scene import load_scene
+
+    p = s.preset
+    rig = load_rig(s.rig)
+    inputs = {"plan": plan.outputs_sha256, "scene_sha256": load_scene(s.scene).sha256, "scale": p.scale, "spp": p.spp,
+              "seed": p.seed, "time_scale": p.time_scale, "backend": "dynamixel (emulated)", "camera": "twin"}
+
+    def work(d):
+        resume = (d / "session.json").exists()
+        with Emulator(rig, time_scale=p.time_scale) as emu:
+            out = execute(plan.dir, d, backend="dynamixel", port=emu.port_path, camera="twin", resume=resume,
+                          time_scale=p.time_scale, rig=s.rig,
+                          twin={"scene": s.scene, "scale": p.scale, "spp": p.spp, "seed": p.seed},
+                          progress=s.progress)
+        return {k: out[k] for k in ("completed", "total", "measured_duration_s", "predicted_duration_s",
+                                    "max_tracking_error_rad") if k in out}
+
+    from rigtwin.stages import run_stage, sha256_tree
+
+    return run_stage("run", s.out, inputs, work, lambda d: sha256_tree(d / "raw"), s.log)
+
+
+def stage_process(s: Settings, sim, run):
+    from pipeline.process import process
+
+    p = s.preset
+    inputs = {"simulate": sim.outputs_sha256, "run": run.outputs_sha256, "workers": p.workers,
+              "software": _pipeline_sha()}
+
+    def work(d):
+        m = process(sim.dir, d, raw_dir=run.dir / "raw", workers=p.workers, scheduler=s.scheduler, progress=s.progress)
+        return {"n_textures": sum(1 for r in m["configurations"] if r.get("name"))}
+
+    from rigtwin.stages import run_stage, sha256_tree
+
+    return run_stage("process", s.out, inputs, work, lambda d: sha256_tree(d, exclude=("stage.json", "manifest.json")),
+                     s.log)
+
+
+def stage_fit(s: Settings, proc):
+    from pipeline.btf_io import read_manifest
+    from pipeline.grid import TexelGrid
+    from rigtwin.cli import main as cli
+
+    p = s.preset
+    grid = TexelGrid.from_dict(read_manifest(proc.dir)["grid"])
+    rs, cs = grid.sample_window(0) if grid.windows else (slice(0, grid.ny), slice(0, grid.nx))
+    c = p.fit_crop  # the centred crop of sample 0 (the shantung of the default scene)
+    r0, c0 = (rs.start + rs.stop - c) // 2, (cs.start + cs.stop - c) // 2
+    window = f"{r0}:{r0 + c},{c0}:{c0 + c}"
+    inputs = {"process": proc.outputs_sha256, "latent": p.fit_latent, "window": window, "epochs": p.fit_epochs,
+              "seed": p.seed, "software": _pipeline_sha()}
+
+    def work(d):
+        args = ["fit", str(proc.dir), "--model", "neural", "--latent", str(p.fit_latent), "--window", window,
+                "--train-crop", "0", "--out", str(d), "--seed", str(p.seed)]
+        if p.fit_epochs:
+            args += ["--steps", str(p.fit_epochs)]
+        if not s.progress:
+            args.append("--no-progress")
+        if cli(args) != 0:
+            raise RigTwinError("fit stage: rigtwin fit failed (its message is above)")
+        return {"window": window}
+
+    from rigtwin.stages import run_stage, sha256_files
+
+    return run_stage("fit", s.out, inputs, work, lambda d: sha256_files([d / "metrics.json"]), s.log)
+
+
+def stage_evaluate(s: Settings, sim, proc):
+    from pipeline.evaluate import evaluate, write_eval
+
+    inputs = {"simulate": sim.outputs_sha256, "process": proc.outputs_sha256, "software": _pipeline_sha()}
+
+    def work(d):
+        ev = evaluate(sim.dir, proc.dir, report=d / "report.html", progress=s.progress)
+        write_eval(d / "eval.json", ev)
+        return {}
+
+    from rigtwin.stages import run_stage, sha256_files
+
+    return run_stage("evaluate", s.out, inputs, work, lambda d: sha256_files([d / "eval.json"]), s.log)
+
+
+def _pipeline_sha() -> str:
+    """Content hash of the processing code: a changed pipeline redoes its stages."""
+    from rigtwin.stages import sha256_files
+
+    root = Path(__file__).resolve().parent.parent / "pipeline"
+    return sha256_files(sorted(root.rglob("*.py")))
+
+
+def _read(path):
+    try:
+        return json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def build_summary(s: Settings, results: dict) -> dict:
+    from twin.plan_report import PLAN_KEYS
+
+    plan = _read(results["plan"].dir / "plan.json") or {}
+    ev = _read(results["evaluate"].dir / "eval.json") or {}
+    metrics = _read(results["fit"].dir / "metrics.json") or {}
+    run = _read(results["run"].dir / "run.json") or {}
+    manifest = _read(results["process"].dir / "manifest.json") or {}
+    cap = _read(results["simulate"].dir / "capture.json") or {}
+    stages = {
+        "plan": {"figures": {k: plan[k] for k in PLAN_KEYS if k in plan and k != "configurations"}},
+        "simulate": {"figures": {k: cap.get(k) for k in ("n_shots", "scale", "spp", "variant", "image_size")}},
+        "run": {"figures": {k: v for k, v in run.items() if isinstance(v, (int, float, str)) or v is None}},
+        "process": {"figures": {"timings_s": manifest.get("timings_s"), "hdr_snr_gain_db":
+                                manifest.get("hdr", {}).get("snr_gain_db"),
+                                "n_textures": sum(1 for r in manifest.get("configurations", []) if r.get("name"))}},
+        "fit": {"figures": metrics},
+        "evaluate": {"figures": {k: v for k, v in ev.items() if k != "per_configuration"}},
+    }
+    for name, r in results.items():
+        stages[name].update(seconds=r.seconds, skipped=r.skipped, dir=str(r.dir), outputs_sha256=r.outputs_sha256)
+    return {"preset": asdict(s.preset), "rig": s.rig, "scene": s.scene, "pattern": s.pattern,
+            "stages": stages, "total_seconds": sum(r.seconds for r in results.values())}
+
+
+def validate(s: Settings) -> tuple:
+    """Run every stage (resumably); write summary.json and report.html; returns (summary, failures)."""
+    t0 = time.perf_counter()
+    s.out.mkdir(parents=True, exist_ok=True)
+    thresholds = load_thresholds(s.thresholds) if s.thresholds else None
+    results = {}
+    results["plan"] = stage_plan(s)
+    results["simulate"] = stage_simulate(s, results["plan"])
+    results["run"] = stage_run(s, results["plan"])
+    results["process"] = stage_process(s, results["simulate"], results["run"])
+    results["fit"] = stage_fit(s, results["process"])
+    results["evaluate"] = stage_evaluate(s, results["simulate"], results["process"])
+    summary = build_summary(s, results)
+    summary["wall_seconds"] = time.perf_counter() - t0
+    failures = check_thresholds(summary, thresholds) if thresholds else []
+    summary["thresholds"] = {"file": s.thresholds, "failures": [{"figure": n, "value": v, "bound": b}
+                                                                for n, v, b in failures]} if thresholds else None
+    fileio.write_json(s.out / "summary.json", summary)
+    from rigtwin.validate_report import write_report
+
+    write_report(s.out / "report.html", summary, results)
+    return summary, failures

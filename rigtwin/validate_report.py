@@ -1,0 +1,114 @@
+"""DIR/report.html of `rigtwin validate`: the page a person reads before starting the real run.
+Self-contained (figures inlined as PNG)."""
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from pathlib import Path
+
+from twin import fileio
+
+
+def _img(path, width=None) -> str:
+    p = Path(path)
+    if not p.exists():
+        return f"<p><i>({html.escape(p.name)} not available)</i></p>"
+    w = f" width='{width}'" if width else ""
+    return f"<img{w} src='data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}'>"
+
+
+def _b64(b64, width=None) -> str:
+    if not b64:
+        return ""
+    w = f" width='{width}'" if width else ""
+    return f"<img{w} src='data:image/png;base64,{b64}'>"
+
+
+def _fmt(v, digits=4):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return str(v)
+    if isinstance(v, float):
+        return f"{v:.{digits}g}" if math.isfinite(v) else str(v)
+    return html.escape(str(v))
+
+
+def _table(rows) -> str:
+    return "<table>" + "".join(f"<tr><td>{html.escape(str(k))}</td><td>{_fmt(v)}</td><td class=u>{html.escape(u)}</td></tr>"
+                               for k, v, u in rows) + "</table>"
+
+
+def write_report(path, summary: dict, results: dict):
+    from pipeline.eval_report import elevation_plots, error_images
+    from pipeline.grid import TexelGrid
+
+    st = summary["stages"]
+    plan = st["plan"]["figures"]
+    ev = st["evaluate"]["figures"]
+    fit = st["fit"]["figures"]
+    run = st["run"]["figures"]
+    parts = [f"<h1>Capture validation: {html.escape(summary['pattern'])} pattern, preset "
+             f"{html.escape(summary['preset']['name'])}</h1>",
+             f"<p>rig {html.escape(summary['rig'])}<br>scene {html.escape(summary['scene'])}</p>"]
+    fails = (summary.get("thresholds") or {}).get("failures")
+    if fails:
+        parts.append("<h2 class=bad>Thresholds exceeded</h2>" + _table(
+            [(f["figure"], f["value"], f["bound"]) for f in fails]))
+    elif summary.get("thresholds"):
+        parts.append("<p class=good>Every threshold holds.</p>")
+    dur = plan.get("total_duration_s")
+    parts.append("<h2>Protocol</h2>" + _table([
+        ("configurations", plan.get("n_configurations"), f"{plan.get('n_views')} views"),
+        ("capture duration", None if dur is None else dur / 3600, "h"),
+        ("motion time", None if plan.get("motion_time_s") is None else plan["motion_time_s"] / 60, "min"),
+        ("data volume", None if plan.get("data_volume_bytes") is None else plan["data_volume_bytes"] / 1e12, "TB"),
+        ("swept collisions", plan.get("collisions"), ""),
+        ("minimum clearance", None if plan.get("min_clearance_m") is None else plan["min_clearance_m"] * 1e3, "mm"),
+        ("velocity / acceleration / jerk ratio", f"{plan.get('max_velocity_ratio')} / {plan.get('max_acceleration_ratio')}"
+                                                 f" / {plan.get('max_jerk_ratio')}", "of the limits"),
+        ("emulated run", f"{run.get('completed')} of {run.get('total')}", "configurations"),
+        ("run duration measured / predicted", f"{_fmt(run.get('measured_duration_s'))} / "
+                                              f"{_fmt(run.get('predicted_duration_s'))}", "s (virtual)"),
+    ]))
+    pdir = results["plan"].dir
+    parts.append("<h3>Sampling pattern and tightest configuration</h3>" + _img(pdir / "directions.png", 640)
+                 + _img(pdir / "tightest.png", 480) + _img(pdir / "timeline.png", 640))
+    parts.append("<h2>Calibration</h2>" + _table([
+        ("focal length relative error", ev.get("focal_rel_err"), ""),
+        ("principal point error", ev.get("principal_point_err_px"), "px (full resolution)"),
+        ("reprojection RMS", ev.get("reproj_rms_px"), "px"),
+        ("pose rotation error (max)", ev.get("pose_rot_err_deg"), "deg"),
+        ("pose translation error (max)", ev.get("pose_trans_err_mm"), "mm"),
+        ("frame detection failures", ev.get("frame_detect_failures"), "configurations"),
+        ("colour dE2000 mean / max", f"{_fmt(ev.get('colour_deltaE2000_mean'))} / {_fmt(ev.get('colour_deltaE2000_max'))}",
+         "affine (thesis eq. 3.1)"),
+    ]))
+    parts.append("<h2>Reconstruction</h2>" + _table([
+        ("reflectance relative RMS", ev.get("reflectance_rel_rms"), f"{ev.get('reflectance_block_texels')}-texel blocks"),
+        ("reflectance relative RMS per texel", ev.get("reflectance_rel_rms_texel"), ""),
+        ("registration RMS with the heightfield", ev.get("registration_rms_texel"), "texel"),
+        ("registration RMS, planar", ev.get("registration_rms_texel_planar"), "texel"),
+        ("height RMS", ev.get("height_rms_texel"), "texel"),
+        ("HDR SNR gain", ev.get("hdr_snr_gain_db"), "dB against the best single exposure"),
+    ]))
+    ev_full = json.loads((results["evaluate"].dir / "eval.json").read_text())
+    grid = TexelGrid.from_dict(json.loads((results["process"].dir / "manifest.json").read_text())["grid"])
+    parts.append(_b64(elevation_plots(ev_full), 1100))
+    parts.append(_b64(error_images(ev_full, results["simulate"].dir, results["process"].dir, grid), 1000))
+    base = fit.get("baselines", {}) if isinstance(fit, dict) else {}
+    rows = [("neural RMS / held-out angles", f"{_fmt(fit.get('rms'))} / {_fmt(fit.get('rms_heldout_angles'))}",
+             f"latent {summary['preset']['fit_latent']}"),
+            ("compression ratio", fit.get("compression_ratio"), ""), ("train time", fit.get("train_time_s"), "s")]
+    for name, b in base.items():
+        if isinstance(b, dict):
+            rows.append((name, f"{_fmt(b.get('rms'))} / {_fmt(b.get('rms_heldout_angles'))}", "RMS / held-out angles"))
+    parts.append("<h2>Neural model against PCA</h2>" + _table(rows))
+    parts.append("<h2>Time per stage</h2>" + _table(
+        [(k, v.get("seconds"), "s" + (" (up to date, skipped)" if v.get("skipped") else "")) for k, v in st.items()]))
+    page = ("<!doctype html><meta charset='utf-8'><title>rigtwin validate</title><style>body{font-family:sans-serif;"
+            "max-width:1200px;margin:auto}td{padding:2px 12px}td.u{color:#666}.bad{color:#b00}.good{color:#070}"
+            "</style>" + "".join(parts))
+    fileio.write_text(path, page)
