@@ -7,7 +7,7 @@ DEMO_OUT ?= out/demo
 LLVM    := /usr/lib/x86_64-linux-gnu/libLLVM-19.so
 OSMESA  := /usr/lib/x86_64-linux-gnu/libOSMesa.so.8
 
-.PHONY: demo test test-all bench sysdeps clean
+.PHONY: demo plan-demo test test-all bench sysdeps clean
 
 sysdeps:
 	@if [ -f $(LLVM) ] && [ -f $(OSMESA) ]; then :; \
@@ -28,8 +28,13 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/rigtwin plan --rig rig_models/ucl_gonio/rig.yaml --pattern thesis --out $(DEMO_OUT)
+	MUJOCO_GL=osmesa $(VENV)/bin/rigtwin validate --preset ci --rig rig_models/ucl_gonio/rig.yaml \
+	  --scene scenes/default.yaml --pattern thesis --out $(DEMO_OUT)
 	@echo "report: $(abspath $(DEMO_OUT))/report.html"
+
+plan-demo: $(STAMP)
+	$(VENV)/bin/rigtwin plan --rig rig_models/ucl_gonio/rig.yaml --pattern thesis --out out/plan
+	@echo "report: $(abspath out/plan)/report.html"
 
 test: $(STAMP)
 	MUJOCO_GL=osmesa $(VPY) -m pytest -q
@@ -39,6 +44,8 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(VPY) benchmarks/plan_bench.py
+	$(VPY) benchmarks/pipeline_bench.py
+	$(VPY) benchmarks/decode_bench.py
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

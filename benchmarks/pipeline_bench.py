@@ -11,10 +11,15 @@ as DNGs to a temporary folder, then timed twice over the same files (page cache 
 The ratio merge / read-and-sum is printed (target: within 3x), wall and CPU seconds, best of
 ``--repeats``. Shots are drawn one at a time, so memory stays at a few frames.
 
-The dask part (speed-up of per-configuration processing with 2 workers) is added separately by
-the orchestrator as ``bench_dask``.
+Dask part (``bench_dask``): the per-configuration stage of ``pipeline.process`` (HDR merge,
+radiometry, frame and pose, rectification, one EXR per configuration) on a capture, serially in
+this process and on a local dask cluster of 2 single-threaded workers started before the
+timing; the ratio of the two stage times (target: at least 1.6) and whether the textures are
+byte-identical. Without ``--capture`` a capture of 12 configurations at 1/8 scale is rendered
+first (about 2 minutes on 2 cores).
 
 Run: .venv/bin/python benchmarks/pipeline_bench.py [--scale 1] [--shots 10] [--repeats 2]
+         [--capture CAPTURE_DIR] [--skip-hdr] [--skip-dask]
 """
 from __future__ import annotations
 
@@ -119,6 +124,50 @@ def print_hdr(r: dict):
     print(f"  pixels clipped in every shot: {r['saturated_px']}, indistinguishable from black: {r['black_px']}")
 
 
+def _small_capture(root: Path) -> Path:
+    from twin.capture import simulate
+    from twin.plan import make_plan
+    from twin.plan_report import write_plan
+    from twin.rig import load_rig
+    from twin.sampling import make_pattern
+
+    write_plan(root / "plan", make_plan(load_rig(), make_pattern("fibonacci", n_views=8, n_lights=6), progress=False))
+    simulate(_default_scene(), root / "plan", root / "cap", scale=1 / 8, spp=4, configs="12", seed=1,
+             modeling_views=0, progress=False)
+    return root / "cap"
+
+
+def _default_scene():
+    from twin.scene import DEFAULT_SCENE
+
+    return DEFAULT_SCENE
+
+
+def bench_dask(capture_dir=None, workers: int = 2) -> dict:
+    """Seconds of the per-configuration stage, serial against ``workers`` dask workers."""
+    from pipeline.process import process
+
+    tmp = Path(tempfile.mkdtemp(prefix="pipeline_bench_dask_"))
+    try:
+        cap = Path(capture_dir) if capture_dir else _small_capture(tmp)
+        opts = {"heightfield": False}
+        serial = process(cap, tmp / "serial", workers=0, options=opts, progress=False)
+        par = process(cap, tmp / "dask", workers=workers, options=opts, progress=False)
+        same = all((tmp / "serial" / "textures" / p.name).read_bytes() == p.read_bytes()
+                   for p in (tmp / "dask" / "textures").glob("*.exr"))
+        ts, td = serial["timings_s"]["textures"], par["timings_s"]["textures"]
+        return {"configurations": len(serial["configurations"]), "serial_s": ts, "dask_s": td, "workers": workers,
+                "speedup": ts / td, "identical": same}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def print_dask(r: dict):
+    print(f"per-configuration stage, {r['configurations']} configurations: serial {r['serial_s']:.1f} s, "
+          f"dask x{r['workers']} {r['dask_s']:.1f} s; speed-up {r['speedup']:.2f} (target >= 1.6); "
+          f"textures identical: {r['identical']}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", default="1", help="frame scale, e.g. 1 or 1/4 (default 1: 8688 x 5792)")
@@ -126,11 +175,19 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--method", default="granados_2010")
     p.add_argument("--workdir", default=None, help="folder for the temporary DNGs (default: system temp)")
+    p.add_argument("--capture", help="dask part: a capture folder (default: render a small one)")
+    p.add_argument("--skip-hdr", action="store_true")
+    p.add_argument("--skip-dask", action="store_true")
     a = p.parse_args(argv)
-    r = bench_hdr(scale=float(Fraction(a.scale)), n_shots=a.shots, repeats=a.repeats, method=a.method,
-                  workdir=a.workdir)
-    print_hdr(r)
-    return r
+    out = {}
+    if not a.skip_hdr:
+        out["hdr"] = bench_hdr(scale=float(Fraction(a.scale)), n_shots=a.shots, repeats=a.repeats, method=a.method,
+                               workdir=a.workdir)
+        print_hdr(out["hdr"])
+    if not a.skip_dask:
+        out["dask"] = bench_dask(a.capture)
+        print_dask(out["dask"])
+    return out
 
 
 if __name__ == "__main__":

@@ -173,7 +173,7 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
     h_fill = np.where(samples, h_true, 0.0)
 
     rot, trans, failures = [], [], []
-    reg, reg_planar, band_rows = [], [], []
+    reg, reg_planar = [], []
     sq_err = sq_true = sq_err_t = sq_true_t = 0.0
     per_config = []
     cfgs = man["configurations"]

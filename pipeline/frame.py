@@ -402,8 +402,6 @@ def detect_frame_targets(rgb, K, dist, expected_px=None, *, targets: FrameTarget
     position (default: 0.3 of the nearest expected target distance). min_targets: fewer found
     targets make ``ok`` False with a reason. Never raises for a frame that is not found: the
     result says why."""
-    import cv2
-
     if targets is None:
         if scene is None:
             raise RigTwinError("detect_frame_targets: pass targets= (FrameTargets) or scene=")
@@ -493,9 +491,9 @@ def _solve(obj, img, K, dist):
 
     best = None
     try:
-        n, rvs, tvs, errs = cv2.solvePnPGeneric(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
+        _, rvs, tvs, _errs = cv2.solvePnPGeneric(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
     except cv2.error:
-        n, rvs, tvs = 0, [], []
+        rvs, tvs = [], []
     for rv, tv in zip(rvs, tvs):
         R, _ = cv2.Rodrigues(rv)
         Cw = -R.T @ tv.ravel()

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from twin import fileio
 from twin.errors import RigTwinError
 
 VERSION = "0.1.0"
@@ -258,34 +257,61 @@ def _limit_threads():
         pass
 
 
-def _run_tasks(fn, tasks, *, workers, scheduler, progress, desc):
-    from tqdm import tqdm
+class _Executor:
+    """Runs task lists serially (workers=0), on a local dask cluster started once (workers=None:
+    one worker per core) or on an existing scheduler; results in task order."""
 
-    bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=not progress, leave=False)
-    results = [None] * len(tasks)
-    if scheduler is None and workers == 0:
-        for k, t in enumerate(tasks):
-            results[k] = fn(t)
-            bar.update()
-    else:
-        from dask.distributed import Client, LocalCluster, as_completed
+    def __init__(self, workers, scheduler, progress):
+        self.workers, self.scheduler, self.progress = workers, scheduler, progress
+        self.cluster = self.client = None
 
-        cluster = None
-        if scheduler is None:
-            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-        try:
-            with Client(scheduler or cluster) as client:
-                futures = client.map(fn, tasks, pure=False)
-                index = {f.key: k for k, f in enumerate(futures)}
-                for fut in as_completed(futures):
-                    results[index[fut.key]] = fut.result()
-                    bar.update()
-        finally:
-            if cluster is not None:
-                cluster.close()
-    bar.close()
-    return results
+    @property
+    def serial(self) -> bool:
+        return self.scheduler is None and self.workers == 0
+
+    def __enter__(self):
+        if not self.serial:
+            self._client()  # start the workers before any stage is timed
+        return self
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+    def _client(self):
+        if self.client is None:
+            from dask.distributed import Client, LocalCluster
+
+            if self.scheduler is None:
+                self.cluster = LocalCluster(n_workers=self.workers or os.cpu_count() or 1, threads_per_worker=1,
+                                            processes=True, dashboard_address=None)
+            self.client = Client(self.scheduler or self.cluster)
+        return self.client
+
+    def map(self, fn, tasks, desc):
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=not self.progress, leave=False)
+        results = [None] * len(tasks)
+        if self.serial:
+            for k, t in enumerate(tasks):
+                results[k] = fn(t)
+                bar.update()
+        else:
+            from dask.distributed import as_completed
+
+            futures = self._client().map(fn, tasks, pure=False)
+            index = {f.key: k for k, f in enumerate(futures)}
+            for fut in as_completed(futures):
+                results[index[fut.key]] = fut.result()
+                bar.update()
+        bar.close()
+        return results
+
+    def describe(self) -> str:
+        return "serial" if self.serial else (self.scheduler or f"local x{self.workers or os.cpu_count()}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,7 +326,7 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
     them to SESSION_DIR/raw). workers: dask workers of a local cluster (None: one per core; 0:
     serially in this process). scheduler: address of an existing dask.distributed scheduler.
     options: overrides of DEFAULTS. configs: configuration ids to process (default all)."""
-    from pipeline.btf_io import write_exr, write_manifest
+    from pipeline.btf_io import write_manifest
     from pipeline.hdr import noise_from_rig
     from pipeline.intrinsics import calibrate_intrinsics
     from pipeline.radiometry import calibrate_capture, delta_e_2000, fit_colour
@@ -369,6 +395,17 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
     timings["radiometry"] = time.perf_counter() - t0
     stages["radiometry"] = "pipeline.radiometry.calibrate_capture, pipeline.illumination.fit_led_profile"
 
+    with _Executor(workers, scheduler, progress) as ex:
+        manifest = _per_image_stages(ex, cap, out, raw, ids, opts, meta, rig, scene, grid, K, dist, rad, led,
+                                     intrinsics, colour, info, timings, stages, t_start)
+    write_manifest(out, manifest)
+    return manifest
+
+
+def _per_image_stages(ex, cap, out, raw, ids, opts, meta, rig, scene, grid, K, dist, rad, led, intrinsics, colour,
+                      info, timings, stages, t_start):
+    from pipeline.btf_io import write_exr
+
     # 3. modeling views: frame and pose
     t0 = time.perf_counter()
     base = {"capture": str(cap), "K": K.tolist(), "dist": dist.tolist(), "options": opts}
@@ -376,8 +413,7 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
     height_info = None
     mpaths = sorted((cap / "calib" / "modeling").glob("m*.dng"))
     if opts["heightfield"] and mpaths:
-        views = _run_tasks(modeling_view_task, [dict(base, path=str(p)) for p in mpaths], workers=workers,
-                           scheduler=scheduler, progress=progress, desc="modeling views")
+        views = ex.map(modeling_view_task, [dict(base, path=str(p)) for p in mpaths], "modeling views")
         timings["modeling_poses"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         from pipeline.heightfield import reconstruct_height
@@ -432,8 +468,7 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
             raise ProcessError(f"{raw}: configuration {cid} lacks its primary stack or modeling shot")
         tasks.append(dict(base, id=cid, primary=primary, modeling=str(modeling), radiometry=rad.to_dict(), led=led,
                           height=None if height_path is None else str(height_path), out=str(out)))
-    recs = _run_tasks(configuration_task, tasks, workers=workers, scheduler=scheduler, progress=progress,
-                      desc="configurations")
+    recs = ex.map(configuration_task, tasks, "configurations")
     timings["textures"] = time.perf_counter() - t0
     stages["textures"] = "pipeline.process.configuration_task (hdr, radiometry, frame, rectify)"
     gains = [r["hdr"]["snr_gain_db"] for r in recs if r.get("hdr")]
@@ -453,7 +488,6 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
         "configurations": recs,
         "stages": stages,
         "timings_s": timings,
-        "workers": "serial" if (scheduler is None and workers == 0) else (scheduler or f"local x{workers or os.cpu_count()}"),
+        "workers": ex.describe(),
     }
-    write_manifest(out, manifest)
     return manifest

@@ -111,7 +111,7 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int =
             net = U.UnifiedBTF(U.UnifiedConfig(latent=latent, **(config or {})))
             info = net.fit([train.window(*_crop_window(data.shape, train_crop)) if train_crop else train],
                            seed=seed, progress=progress)
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0 = time.perf_counter()
         z, mu, sd = net.encode(train.values, train.light, train.view)
         enc_t = time.perf_counter() - t0
         rec = net.reconstruct(z, mu, sd, train.light, train.view)
