@@ -22,6 +22,18 @@ Choices of this implementation (each a parameter):
   sum_{i<j} <a_i, a_j> = (|sum_i a_i|^2 - sum_i |a_i|^2) / 2. Only one depth's rectified patch
   sums are held at a time; the cost volume (depths x texels of the level) is what the graph
   needs anyway.
+* Options (measured on the 1/4-scale default capture, see the report of issue 5): the pairs can
+  be each view's nearest neighbours in direction and the aggregation each view's best half of
+  its partners ([KS04]: S. B. Kang, R. Szeliski, "Extracting View-Dependent Depth Maps from a
+  Collection of Images", IJCV 58(2), 2004), through box-filter moments (``pair_cost_volume``,
+  the same regularised NCC). They remove most of a glossy sample's offset (leather: -0.86 to
+  -0.11 texel) but lose the wide baselines a deep relief needs (corduroy: 0.57 to 0.89 texel
+  RMS), so the default stays all pairs and the mean.
+* Model selection (default ``selection='elevation_split'``): the surface is reconstructed again,
+  one level short of the finest, from the views above and from those below the median
+  elevation; unless the two agree on a relief larger than their disagreement
+  (``_split_half_selection``) the sample gets the plane z = 0, i.e. planar rectification.
+  Gloss and too little parallax make the halves disagree; a Lambertian deep relief does not.
 * A patch whose contrast is below ``contrast_floor`` (std / mean) is shrunk towards zero
   (regularised normalisation), so textureless or noise-only patches vote "no information"
   instead of noise.
@@ -61,6 +73,7 @@ class HeightResult:
     timings_s: dict             # cost, graph, total (seconds)
     method: str = "roy_1999"
     cost: np.ndarray | None = field(default=None, repr=False)  # final level's cost volume (depths, ny, nx)
+    selection: dict | None = None  # model selection (``_split_half_selection``); None when off
 
 
 # ---------------------------------------------------------------------------------------------
@@ -224,6 +237,106 @@ def cost_volume(images, cameras, level_grid: TexelGrid, base_m, offsets_m, *, pa
     return cost, n_seen
 
 
+def _view_pairs(cameras, n_neighbours, max_pair_angle_rad):
+    """Symmetric neighbour lists of the views by the angle between their directions from the
+    origin: each view with its ``n_neighbours`` nearest views, keeping only those within
+    ``max_pair_angle_rad`` (a view whose nearest neighbour is farther keeps that one, so every
+    view has a partner). Returns (pairs [(i, j), i < j], partners: list of index arrays)."""
+    dirs = np.array([c / np.linalg.norm(c) for c in (_camera_centre(r, t) for _K, _d, r, t in cameras)])
+    ang = np.arccos(np.clip(dirs @ dirs.T, -1.0, 1.0))
+    np.fill_diagonal(ang, np.inf)
+    n = len(cameras)
+    sel = np.zeros((n, n), bool)
+    for i in range(n):
+        order = np.argsort(ang[i], kind="stable")[:max(1, int(n_neighbours))]
+        keep = order[ang[i, order] <= max_pair_angle_rad]
+        sel[i, keep if keep.size else order[:1]] = True
+    sel |= sel.T
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n) if sel[i, j]]
+    return pairs, [np.flatnonzero(sel[i]) for i in range(n)]
+
+
+def _view_stats(rect, radius, contrast_floor):
+    """Local statistics of one rectified view for box-filter NCC: (values minus a constant,
+    local mean, 1 / regularised local std, validity), all (ny, nx) float32. The regularised
+    normalisation is the one of ``_normalised_patches``: NCC_ij = cov_ij * inv_i * inv_j."""
+    import cv2
+
+    k = (2 * radius + 1, 2 * radius + 1)
+    fin = np.isfinite(rect)
+    valid = cv2.boxFilter(fin.astype(np.float32), -1, k, borderType=cv2.BORDER_REPLICATE) > 1 - 1e-4
+    c = float(rect[fin].mean()) if fin.any() else 0.0
+    a = np.where(fin, rect - c, 0.0).astype(np.float32)  # offset removed: float32 moments stay accurate
+    mu = cv2.boxFilter(a, -1, k, borderType=cv2.BORDER_REPLICATE)
+    var = np.maximum(cv2.boxFilter(a * a, -1, k, borderType=cv2.BORDER_REPLICATE) - mu * mu, 0.0)
+    floor2 = (contrast_floor * np.abs(mu + c)) ** 2 + 1e-30
+    inv = np.where(valid, 1.0 / np.sqrt(var + floor2), 0.0).astype(np.float32)
+    return a, mu, inv, valid
+
+
+def _aggregate(ncc, ok, partners, aggregation, keep_fraction):
+    """(ny, nx) mean over reference views of each view's aggregated NCC with its partners.
+    ncc, ok: dicts (i, j) -> (ny, nx); partners: per view, an index array. aggregation 'mean': mean over the view's valid partners;
+    'best': mean of its best ceil(keep_fraction * m) of m valid partners (Kang & Szeliski's
+    temporal selection, [KS04]); views without a valid partner do not vote."""
+    total = None
+    votes = None
+    for i, part in enumerate(partners):
+        vals = np.stack([ncc[(min(i, j), max(i, j))] for j in part])
+        good = np.stack([ok[(min(i, j), max(i, j))] for j in part])
+        m = good.sum(axis=0)
+        if aggregation == "mean" or len(part) == 1:
+            s = np.where(good, vals, 0.0).sum(axis=0)
+            agg = s / np.maximum(m, 1)
+        else:
+            srt = -np.sort(-np.where(good, vals, -np.inf), axis=0)  # descending, invalid last
+            keep = np.maximum(np.ceil(keep_fraction * m), 1).astype(np.int64)
+            csum = np.cumsum(np.where(np.isfinite(srt), srt, 0.0), axis=0)
+            agg = np.take_along_axis(csum, (keep - 1)[None], 0)[0] / keep
+        has = m > 0
+        agg = np.where(has, agg, 0.0)
+        total = agg if total is None else total + agg
+        votes = has.astype(np.int32) if votes is None else votes + has
+    return np.where(votes > 0, total / np.maximum(votes, 1), 0.0), votes
+
+
+def pair_cost_volume(images, cameras, level_grid: TexelGrid, base_m, offsets_m, *, pairs, partners,
+                     aggregation="best", keep_fraction=0.5, patch_radius=1, contrast_floor=0.02, prefilter=True):
+    """(depths, ny, nx) cost 1 - aggregated 3x3 NCC over the given view ``pairs`` (box-filter
+    moments: the same NCC as ``cost_volume``'s patch vectors), and (ny, nx) the number of views
+    that see each texel at the middle depth."""
+    import cv2
+
+    xy = level_grid.points()[..., :2]
+    ny, nx = level_grid.shape
+    prepared = []
+    for img, (K, dist, rvec, tvec) in zip(images, cameras):
+        f = 1
+        if prefilter:
+            f = int(level_grid.spacing * K[0][0] / np.linalg.norm(_camera_centre(rvec, tvec)))
+        im, Kf = _prefilter(img, K, f)
+        prepared.append((im, Kf, np.asarray(dist, float), rvec, tvec))
+    k = (2 * patch_radius + 1,) * 2
+    cost = np.ones((len(offsets_m), ny, nx), np.float32)
+    n_seen = np.zeros((ny, nx), np.int32)
+    for d, off in enumerate(offsets_m):
+        pts = np.concatenate([xy, (base_m + off)[..., None]], -1)
+        stats = [_view_stats(_project_remap(im, Kf, dist, rvec, tvec, pts), patch_radius, contrast_floor)
+                 for im, Kf, dist, rvec, tvec in prepared]
+        ncc, ok = {}, {}
+        for i, j in pairs:
+            ai, mi, vi, gi = stats[i]
+            aj, mj, vj, gj = stats[j]
+            cov = cv2.boxFilter(ai * aj, -1, k, borderType=cv2.BORDER_REPLICATE) - mi * mj
+            ncc[(i, j)] = cov * vi * vj
+            ok[(i, j)] = gi & gj
+        agg, _votes = _aggregate(ncc, ok, partners, aggregation, keep_fraction)
+        cost[d] = 1.0 - agg
+        if d == len(offsets_m) // 2:
+            n_seen = sum(s[3].astype(np.int32) for s in stats)
+    return cost, n_seen
+
+
 def min_cut_labels(cost, lateral_weight):
     """Roy's graph on a (depths, ny, nx) cost volume: label k of each column = index of the
     depth where the source-to-sink cut crosses the column (the cut edge is the one entering
@@ -269,13 +382,37 @@ def _subdepth(cost, labels):
     return labels + d  # labels at the ends of the band are kept as they are
 
 
+def _split_half_selection(h, h_a, h_b, ratio=1.0) -> dict:
+    """Keep the recovered relief only where it is expected to beat a flat plane.
+
+    h_a, h_b: surfaces (texel units) reconstructed independently from two disjoint halves of
+    the views (``roy_1999`` uses the views above and below the median elevation). Model: h_x =
+    s + e_x with s the relief both halves agree on and e_x what differs between them (sensor
+    noise, and view-dependent errors: gloss, occlusion, too little parallax). cov(h_a, h_b)
+    estimates var(s) and mean((h_a - h_b)^2) / 4 the mean square error of an estimate from all
+    the views (independent errors halve when the views double; a difference of the halves' mean
+    offsets counts: the leather's is 0.9 texel). The plane z = 0 errs by the relief, RMS^2 =
+    var(s) (the sample plane taken as right); the surface by its error, RMS^2 = E[e^2]: the relief
+    is kept when var(s) > ratio * E[e^2]. An error that both halves share (one that does not depend on the elevation) counts
+    as relief: the test removes surfaces the views do not agree on, not every biased one."""
+    a = h_a - h_a.mean()
+    b = h_b - h_b.mean()
+    signal = float(np.mean(a * b))
+    noise = float(np.mean((h_a - h_b) ** 2) / 4.0)  # offsets included: a glossy sample's depends on the elevation
+    return {"criterion": "split", "signal_var_texel2": signal, "noise_var_texel2": noise, "ratio": float(ratio),
+            "relief_kept": bool(signal > ratio * noise), "std_texel": float(np.std(h)),
+            "halves_offset_texel": [float(h_a.mean()), float(h_b.mean())]}
+
+
 # ---------------------------------------------------------------------------------------------
 # methods
 
 
 def roy_1999(images, cameras, grid: TexelGrid, *, z_range_m, n_levels, smoothness, coarse_to_fine, window,
              n_depths=17, band_shrink=0.5, patch_radius=1, contrast_floor=0.02, prior_weight=1e-3,
-             min_elevation_rad=0.0, max_elevation_rad=math.pi / 2, max_views=None, subdepth=True, keep_cost=False):
+             min_elevation_rad=0.0, max_elevation_rad=math.pi / 2, max_views=None, subdepth=True, keep_cost=False,
+             pairs="all", n_neighbours=6, max_pair_angle_rad=math.radians(25.0), aggregation="mean",
+             keep_fraction=0.5, selection="elevation_split", selection_ratio=1.0, flat_offset="zero"):
     """Roy's max-flow stereo ([Roy99], thesis 3.2.3) on the texel grid, coarse to fine."""
     t_start = time.perf_counter()
     L = n_levels if coarse_to_fine else 1
@@ -294,49 +431,94 @@ def roy_1999(images, cameras, grid: TexelGrid, *, z_range_m, n_levels, smoothnes
                            f"max_elevation_rad={max_elevation_rad:.3f}; stereo needs at least 2")
     imgs = [_grey(images[i]) for i in views]
     cams = [tuple(np.asarray(a, float) for a in cameras[i]) for i in views]
+    if pairs not in ("neighbours", "all"):
+        raise RigTwinError(f"heightfield: pairs must be 'neighbours' or 'all', got {pairs!r}")
+    if aggregation not in ("mean", "best"):
+        raise RigTwinError(f"heightfield: aggregation must be 'mean' or 'best', got {aggregation!r}")
+    if selection not in (None, "elevation_split"):
+        raise RigTwinError(f"heightfield: selection must be None or 'elevation_split', got {selection!r}")
+    if flat_offset not in ("zero", "fitted"):
+        raise RigTwinError(f"heightfield: flat_offset must be 'zero' or 'fitted', got {flat_offset!r}")
     half = (zmax - zmin) / 2
     centre = (zmax + zmin) / 2
-    levels, t_cost, t_graph = [], 0.0, 0.0
-    h_m, D_prev, cost = None, None, None
-    for lev in range(L):
-        D = 2 ** (L - 1 - lev)
-        lg = _level_grid(grid, window, D)
-        if h_m is None:
-            base = np.full(lg.shape, centre)
-            prior_centre = np.zeros(lg.shape) - centre  # tie-break towards the sample plane z = 0
+
+    def run(sub, n_run):
+        """Coarse to fine on the views ``sub`` (indices into imgs), the first ``n_run`` of the L
+        levels. Returns (height (m) at the last level run, its decimation, levels, cost, t_cost, t_graph)."""
+        im_s, cam_s = [imgs[i] for i in sub], [cams[i] for i in sub]
+        if pairs == "all":
+            n = len(sub)
+            pair_list = [(i, j) for i in range(n) for j in range(i + 1, n)]
+            partners = [np.array([j for j in range(n) if j != i]) for i in range(n)]
         else:
-            base = _resample(h_m, D_prev, D, lg.shape)
-            prior_centre = np.zeros(lg.shape)
-        band = half * band_shrink ** lev
-        offsets = np.linspace(-band, band, n_depths)
-        step = offsets[1] - offsets[0]
-        t0 = time.perf_counter()
-        cost, n_seen = cost_volume(imgs, cams, lg, base, offsets, patch_radius=patch_radius,
-                                   contrast_floor=contrast_floor)
-        t1 = time.perf_counter()
-        data = cost + prior_weight * np.abs(offsets[:, None, None] - prior_centre[None]) / max(band, 1e-12)
-        labels, flow = min_cut_labels(data, lam[lev] * step / grid.spacing)
-        t2 = time.perf_counter()
-        lab = _subdepth(cost, labels) if (subdepth and lev == L - 1) else labels.astype(float)
-        h_m = base + np.interp(lab, np.arange(n_depths), offsets)
-        t_cost += t1 - t0
-        t_graph += t2 - t1
-        chosen = np.take_along_axis(cost, labels[None], 0)[0]
-        levels.append({
-            "decimation": D, "shape": list(lg.shape), "n_depths": int(n_depths),
-            "band_m": [float(-band), float(band)], "step_texel": float(step / grid.spacing),
-            "smoothness": float(lam[lev]), "flow": flow,
-            "cost_min_mean": float(cost.min(axis=0).mean()), "cost_chosen_mean": float(chosen.mean()),
-            "cost_spread_mean": float((cost.max(axis=0) - cost.min(axis=0)).mean()),
-            "labels_at_band_edge": float(np.mean((labels == 0) | (labels == n_depths - 1))),
-            "views_seen_min": int(n_seen.min()), "frac_under_2_views": float(np.mean(n_seen < 2)),
-            "cost_s": t1 - t0, "graph_s": t2 - t1})
-        D_prev = D
+            pair_list, partners = _view_pairs(cam_s, n_neighbours, max_pair_angle_rad)
+        levels, t_cost, t_graph = [], 0.0, 0.0
+        h_m, D_prev, cost = None, None, None
+        for lev in range(n_run):
+            D = 2 ** (L - 1 - lev)
+            lg = _level_grid(grid, window, D)
+            if h_m is None:
+                base = np.full(lg.shape, centre)
+                prior_centre = np.zeros(lg.shape) - centre  # tie-break towards the sample plane z = 0
+            else:
+                base = _resample(h_m, D_prev, D, lg.shape)
+                prior_centre = np.zeros(lg.shape)
+            band = half * band_shrink ** lev
+            offsets = np.linspace(-band, band, n_depths)
+            step = offsets[1] - offsets[0]
+            t0 = time.perf_counter()
+            if pairs == "all" and aggregation == "mean":  # O(views) accumulation of the mean over all pairs
+                cost, n_seen = cost_volume(im_s, cam_s, lg, base, offsets, patch_radius=patch_radius,
+                                           contrast_floor=contrast_floor)
+            else:
+                cost, n_seen = pair_cost_volume(im_s, cam_s, lg, base, offsets, pairs=pair_list, partners=partners,
+                                                aggregation=aggregation, keep_fraction=keep_fraction,
+                                                patch_radius=patch_radius, contrast_floor=contrast_floor)
+            t1 = time.perf_counter()
+            data = cost + prior_weight * np.abs(offsets[:, None, None] - prior_centre[None]) / max(band, 1e-12)
+            labels, flow = min_cut_labels(data, lam[lev] * step / grid.spacing)
+            t2 = time.perf_counter()
+            lab = _subdepth(cost, labels) if (subdepth and lev == L - 1) else labels.astype(float)
+            h_m = base + np.interp(lab, np.arange(n_depths), offsets)
+            t_cost += t1 - t0
+            t_graph += t2 - t1
+            chosen = np.take_along_axis(cost, labels[None], 0)[0]
+            levels.append({
+                "decimation": D, "shape": list(lg.shape), "n_depths": int(n_depths),
+                "band_m": [float(-band), float(band)], "step_texel": float(step / grid.spacing),
+                "smoothness": float(lam[lev]), "flow": flow,
+                "cost_min_mean": float(cost.min(axis=0).mean()), "cost_chosen_mean": float(chosen.mean()),
+                "cost_spread_mean": float((cost.max(axis=0) - cost.min(axis=0)).mean()),
+                "labels_at_band_edge": float(np.mean((labels == 0) | (labels == n_depths - 1))),
+                "views_seen_min": int(n_seen.min()), "frac_under_2_views": float(np.mean(n_seen < 2)),
+                "cost_s": t1 - t0, "graph_s": t2 - t1})
+            D_prev = D
+        return h_m, D_prev, levels, cost, t_cost, t_graph
+
+    h_m, _D, levels, cost, t_cost, t_graph = run(list(range(len(views))), L)
     # the finest level has D = 1: one value per texel of the window
     height = (h_m / grid.spacing).astype(np.float32)
+    sel = None
+    if selection is not None and len(views) >= 4:
+        el = np.array([math.asin(max(-1.0, min(1.0, (c / np.linalg.norm(c))[2])))
+                       for c in (_camera_centre(r, t) for _K, _d, r, t in cams)])
+        order = np.argsort(-el, kind="stable")
+        high, low = sorted(order[:len(views) // 2].tolist()), sorted(order[len(views) // 2:].tolist())
+        n_sel = max(1, L - 1)  # the halves stop one level short of the finest (a quarter of its cost)
+        t0 = time.perf_counter()
+        h_hi, D_sel = run(high, n_sel)[:2]
+        h_lo = run(low, n_sel)[0]
+        sel = _split_half_selection(height, h_hi / grid.spacing, h_lo / grid.spacing, selection_ratio)
+        sel.update({"criterion": "elevation_split", "decimation": int(D_sel), "seconds": time.perf_counter() - t0,
+                    "split_elevation_deg": float(math.degrees(el[order[len(views) // 2 - 1]]))})
+        t_cost += sel["seconds"]
+        if not sel["relief_kept"]:
+            off = float(np.median(height)) if flat_offset == "fitted" else 0.0
+            sel["flat_offset_texel"] = off
+            height = np.full(height.shape, off, np.float32)
     return HeightResult(height=height, window=window, levels=levels, views_used=views,
                         timings_s={"cost": t_cost, "graph": t_graph, "total": time.perf_counter() - t_start},
-                        cost=cost if keep_cost else None)
+                        cost=cost if keep_cost else None, selection=sel)
 
 
 HEIGHT_METHODS = {"roy_1999": roy_1999}
@@ -374,8 +556,14 @@ def reconstruct_height(images, cameras, grid: TexelGrid, z_range_m=(-1e-3, 1e-3)
     window: None (whole grid), a sample index, or (row slice, column slice).
     options (method roy_1999): n_depths (17, made odd), band_shrink (0.5), patch_radius (1: 3x3),
     contrast_floor (0.02), prior_weight (1e-3), min_elevation_rad (0), max_elevation_rad (pi/2),
-    max_views (None: all),
-    subdepth (True), keep_cost (False)."""
+    max_views (None: all), subdepth (True), keep_cost (False);
+    pairs ('all': every pair of views; 'neighbours': each view with its n_neighbours (6) nearest
+    views in direction within max_pair_angle_rad (25 deg)), aggregation ('mean' over the pairs;
+    'best': each view keeps the best keep_fraction (0.5) of its partners, Kang & Szeliski 2004),
+    selection ('elevation_split': the relief is replaced by a plane unless the views above and
+    below the median elevation agree on it, see ``_split_half_selection``; None: off),
+    selection_ratio (1.0), flat_offset ('zero': the fallback plane is the sample plane z = 0, the
+    planar rectification; 'fitted': the median of the recovered heights)."""
     if method not in HEIGHT_METHODS:
         raise RigTwinError(f"heightfield: unknown method {method!r}; known: {sorted(HEIGHT_METHODS)}")
     if len(images) != len(cameras):

@@ -10,8 +10,9 @@ import pytest
 from scipy.ndimage import gaussian_filter, map_coordinates
 
 from pipeline.grid import TexelGrid
-from pipeline.heightfield import (HEIGHT_METHODS, _normalised_patches, _project_remap, cost_volume,
-                                  min_cut_labels, reconstruct_height)
+from pipeline.heightfield import (HEIGHT_METHODS, _normalised_patches, _project_remap,
+                                  _split_half_selection, _view_pairs, cost_volume, min_cut_labels,
+                                  pair_cost_volume, reconstruct_height)
 from twin.errors import RigTwinError
 
 SPACING = 1e-4        # texel spacing of the test grid (0.1 mm)
@@ -165,3 +166,103 @@ def test_errors():
     with pytest.raises(RigTwinError, match="smoothness has 2 values for 3 levels"):
         reconstruct_height([img, img], [cam, cam], grid, smoothness=[1.0, 2.0])
     assert "roy_1999" in HEIGHT_METHODS
+
+
+# ---------------------------------------------------------------------------------------------
+# view pairs, robust aggregation, split-half model selection
+
+
+def test_view_pairs_are_symmetric_neighbours(rng):
+    _images, cameras = _views(rng, _bump, size=8)
+    pairs, partners = _view_pairs(cameras, 2, math.radians(40.0))
+    # the 4 side views (55 deg, 90 deg apart in azimuth) are 35 deg from the top view and 49 deg
+    # (arccos(cos^2 55)) from their azimuthal neighbours: only the pairs with the top view qualify
+    assert pairs == [(0, 1), (0, 2), (0, 3), (0, 4)]
+    assert [p.tolist() for p in partners] == [[1, 2, 3, 4], [0], [0], [0], [0]]
+    pairs, _ = _view_pairs(cameras, 2, math.radians(60.0))
+    assert (1, 2) in pairs and (1, 3) not in pairs  # opposite side views are 70 deg apart
+
+
+def test_pair_cost_equals_patch_vector_cost(rng):
+    """Box-filter moments give the same regularised NCC as the explicit 3x3 patch vectors."""
+    grid = _grid()
+    images, cameras = _views(rng, _bump)
+    base = np.zeros(grid.shape)
+    offs = np.array([0.0, 0.1e-3])
+    ref, n_ref = cost_volume(images, cameras, grid, base, offs, prefilter=False)
+    n = len(images)
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    partners = [np.array([j for j in range(n) if j != i]) for i in range(n)]
+    cost, n_seen = pair_cost_volume(images, cameras, grid, base, offs, pairs=pairs, partners=partners,
+                                    aggregation="mean", prefilter=False)
+    # the mean over views of each view's mean over partners equals the mean over pairs when all
+    # views see the texel (all do here); float32 moments of offset-removed values: ~1e-5
+    assert np.array_equal(n_seen, n_ref)
+    assert np.allclose(cost, ref, atol=2e-4)
+
+
+def test_best_half_under_a_view_dependent_highlight(rng):
+    """A glossy-like highlight: in 2 of the 5 views a bright textured blob that is fixed in the
+    image (it moves over the surface with the view, as a reflection does). Keeping each view's
+    best half of its partners (Kang & Szeliski) still finds the plane under the highlight, and
+    its cost there stays that of the consistent pairs."""
+    flat = lambda x, y: 0 * x  # noqa: E731
+    grid = _grid()
+    images, cameras = _views(rng, flat)
+    u, v = np.meshgrid(np.arange(220), np.arange(220))
+    blob = np.exp(-((u - 110) ** 2 + (v - 110) ** 2) / (2 * 25.0 ** 2))
+    glint = gaussian_filter(rng.standard_normal((220, 220)), 1.0)
+    for k in (1, 3):  # opposite side views: their highlight patterns disagree with every other view
+        images[k] = (images[k] + blob * (0.6 + 0.5 * glint / glint.std())).astype(np.float32)
+    kw = dict(z_range_m=(-0.5e-3, 0.5e-3), n_levels=2, smoothness=0.05, selection=None, keep_cost=True)
+    mean = reconstruct_height(images, cameras, grid, aggregation="mean", **kw)
+    best = reconstruct_height(images, cameras, grid, aggregation="best", **kw)
+    c = slice(N // 2 - 16, N // 2 + 16)  # the highlight's footprint (sigma 25 px = 25 texels)
+    rms = float(np.sqrt(np.mean(best.height[c, c] ** 2)))
+    # truth is the plane; 0.25 texel = 1.5 final depth steps (the bump test reaches 0.15 without
+    # a highlight)
+    assert rms < 0.25
+    # under the highlight 6 of the 10 pairs involve a highlighted view and correlate ~0: the mean
+    # over pairs' best cost rises towards 1 - 0.4 * NCC_clean, the best half keeps ~1 - NCC_clean
+    cm = mean.cost.min(axis=0)[c, c].mean()
+    cb = best.cost.min(axis=0)[c, c].mean()
+    assert cb < cm - 0.2
+
+
+def test_split_half_criterion_on_known_signal_and_noise(rng):
+    s = gaussian_filter(rng.standard_normal((64, 64)), 2.0)
+    s *= 0.5 / s.std()                            # relief of std 0.5 texel
+    n_a, n_b = (rng.normal(0, 0.3, s.shape) for _ in range(2))  # halves' noise, std 0.3
+    sel = _split_half_selection(s + (n_a + n_b) / 2, s + n_a, s + n_b)
+    # var(s) = 0.25 against a full-estimate noise variance 0.3^2 / 2 = 0.045: kept, and the
+    # estimates are within sampling error (4096 texels, ~3 % relative, smoothing makes it ~10 %)
+    assert sel["relief_kept"]
+    assert sel["signal_var_texel2"] == pytest.approx(0.25, rel=0.15)
+    assert sel["noise_var_texel2"] == pytest.approx(0.045, rel=0.15)
+    sel = _split_half_selection((n_a + n_b) / 2, n_a, n_b)  # noise only: cov ~ 0 +- 0.0015
+    assert not sel["relief_kept"]
+    sel = _split_half_selection(0.2 * s + (n_a + n_b) / 2, 0.2 * s + n_a, 0.2 * s + n_b)
+    assert not sel["relief_kept"]  # var(s) = 0.01 under the noise 0.045: the plane is better
+
+
+def test_selection_keeps_a_real_bump(rng):
+    grid = _grid()
+    images, cameras = _views(rng, _bump)
+    r = reconstruct_height(images, cameras, grid, z_range_m=(-0.5e-3, 0.8e-3), n_levels=3, smoothness=0.05)
+    assert r.selection is not None and r.selection["relief_kept"]
+    assert np.ptp(r.height) > 2.5  # the 3-texel bump, not the fallback plane
+
+
+def test_selection_falls_back_to_the_plane(rng):
+    """A flat textured sample under heavy noise: the stereo surface is noise that the high and the
+    low views do not share, so the result is the sample plane (planar rectification)."""
+    grid = _grid()
+    images, cameras = _views(rng, lambda x, y: 0 * x, noise=0.08)
+    kw = dict(z_range_m=(-0.5e-3, 0.8e-3), n_levels=2, smoothness=0.05)
+    off = reconstruct_height(images, cameras, grid, selection=None, **kw)
+    assert np.std(off.height) > 0.05  # without selection the noise shows (a few depth steps)
+    r = reconstruct_height(images, cameras, grid, **kw)
+    assert r.selection["criterion"] == "elevation_split" and not r.selection["relief_kept"]
+    assert np.all(r.height == 0.0)
+    with pytest.raises(RigTwinError, match="selection must be"):
+        reconstruct_height(images, cameras, grid, selection="nope", **kw)
