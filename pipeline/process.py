@@ -28,6 +28,9 @@ import numpy as np
 from twin.errors import RigTwinError
 
 VERSION = "0.1.0"
+# one thread per worker process: the graph's parallelism is across tasks (numpy's BLAS and OpenCV
+# would otherwise start a thread per core in every worker)
+SINGLE_THREADED = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 CAMERA_DISTANCE_M = 0.902  # nominal camera-holder distance: sizes the modeling views' binning
 
 
@@ -285,8 +288,11 @@ class _Executor:
             from dask.distributed import Client, LocalCluster
 
             if self.scheduler is None:
+                import logging
+
                 self.cluster = LocalCluster(n_workers=self.workers or os.cpu_count() or 1, threads_per_worker=1,
-                                            processes=True, dashboard_address=None)
+                                            processes=True, dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                                            silence_logs=logging.ERROR, env=dict(SINGLE_THREADED))
             self.client = Client(self.scheduler or self.cluster)
         return self.client
 
