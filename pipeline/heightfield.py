@@ -29,8 +29,8 @@ Choices of this implementation (each a parameter):
   the same regularised NCC). They remove most of a glossy sample's offset (leather: -0.86 to
   -0.11 texel) but lose the wide baselines a deep relief needs (corduroy: 0.57 to 0.89 texel
   RMS), so the default stays all pairs and the mean.
-* Model selection (default ``selection='elevation_split'``): the surface is reconstructed again,
-  one level short of the finest, from the views above and from those below the median
+* Model selection (default ``selection='elevation_split'``): the surface is reconstructed again
+  (about as costly as the main run together) from the views above and from those below the median
   elevation; unless the two agree on a relief larger than their disagreement
   (``_split_half_selection``) the sample gets the plane z = 0, i.e. planar rectification.
   Gloss and too little parallax make the halves disagree; a Lambertian deep relief does not.
@@ -504,7 +504,7 @@ def roy_1999(images, cameras, grid: TexelGrid, *, z_range_m, n_levels, smoothnes
                        for c in (_camera_centre(r, t) for _K, _d, r, t in cams)])
         order = np.argsort(-el, kind="stable")
         high, low = sorted(order[:len(views) // 2].tolist()), sorted(order[len(views) // 2:].tolist())
-        n_sel = max(1, L - 1)  # the halves stop one level short of the finest (a quarter of its cost)
+        n_sel = L  # at full resolution: corduroy's grooves are 2-4 texels wide, a level short loses most of the relief
         t0 = time.perf_counter()
         h_hi, D_sel = run(high, n_sel)[:2]
         h_lo = run(low, n_sel)[0]
