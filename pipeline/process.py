@@ -452,7 +452,8 @@ def _per_image_stages(ex, cap, out, raw, ids, opts, meta, rig, scene, grid, K, d
             res = reconstruct_height(images, cams, grid, z_range_m=(z0, z1), n_levels=opts["height_levels"],
                                      smoothness=opts["height_smoothness"], window=w, **hopts)
             h[res.window] = res.height
-            per_sample.append({"window": w, "views_used": len(res.views_used), "timings_s": res.timings_s})
+            per_sample.append({"window": w, "views_used": len(res.views_used), "timings_s": res.timings_s,
+                               "selection": res.selection})
         del images
         height_path = out / "height.exr"
         write_exr(height_path, h)
