@@ -44,10 +44,10 @@ frame:                          # holder frame, dark anodised aluminium (assumpt
     semi_axes_mm: [4.0, 2.5]    # along, across the side
     rgb: [0.05, 0.55, 0.08]
 
-region:                         # region rendering: only the pixels that see the holder
-  shape: holder                 # holder: the square below; samples_and_targets: the aperture and
-                                #   each target ellipse grown by target_margin_mm (all the
-                                #   pipeline reads; the frame between them stays black)
+region:                         # region rendering: only the pixels the pipeline reads
+  shape: samples_and_targets    # the aperture and each target ellipse grown by target_margin_mm
+                                #   (the frame between them stays black); holder: the whole
+                                #   square below (frame detection works with either)
   half_size_mm: 71              # targets' outer edge (67.5 mm) + 3.5 mm
   target_margin_mm: 3
   margin_px: 2                  # extra pixels around the projection, at the rendered scale
