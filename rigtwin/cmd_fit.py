@@ -31,6 +31,9 @@ def add_parser(sub, name):
     p.add_argument("--batch", type=int, help="texels per step")
     p.add_argument("--lr", type=float, help="learning rate")
     p.add_argument("--optimizer", choices=("adam", "sgd"), help="neural: adam (default) or sgd (thesis)")
+    p.add_argument("--loss", choices=("preprocessed", "weighted", "reflectance"),
+                   help="neural: preprocessed (thesis L2 on log-whitened values), weighted (that L2 with "
+                        "first-order reflectance weights; the default) or reflectance (L2 on the values)")
     p.add_argument("--pretrained", help="unified: a trained unified model (folder with unified.pt); "
                                         "without it the unified model is trained on SOURCE")
     p.add_argument("--no-progress", action="store_true")
@@ -73,6 +76,10 @@ def run(args) -> int:
         if args.model != "neural":
             raise RigTwinError("--optimizer applies to --model neural only")
         cfg["optimizer"] = args.optimizer
+    if args.loss:
+        if args.model != "neural":
+            raise RigTwinError("--loss applies to --model neural only")
+        cfg["loss"] = args.loss
     m = fit_btf(data, args.model, args.latent, args.seed, args.heldout, args.train_crop or None, cfg,
                 pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty())
     print(f"{args.model}({m['latent']}) on {data.name} ({data.n_angles} configurations, {data.shape[0]}x{data.shape[1]} "

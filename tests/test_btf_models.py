@@ -31,7 +31,7 @@ def _fit(data, seed, steps=60):
     wh = D.fit_whitening(data.values)
     y = D.preprocess(data.values, wh)
     N.set_determinism(seed)
-    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=steps, batch=8, loss_angles=32, width=32))
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=steps, batch=8, loss_angles=32, width=32, loss="preprocessed"))
     info = net.fit(y, data.light, data.view, np.arange(data.n_texels), seed=seed)
     return net, y, info
 
@@ -141,3 +141,56 @@ def test_cli_fit_errors(capsys, tmp_path):
     code = main(["study", "sampling", "--patterns", "spiral", "--out", str(tmp_path / "s")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "unknown pattern 'spiral'" in err[0]
+
+
+@pytest.mark.parametrize("loss", ["weighted", "reflectance"])
+def test_neural_reflectance_losses_seeded(rng, loss):
+    data = _tiny(rng)
+    wh = D.fit_whitening(data.values)
+    y = D.preprocess(data.values, wh)
+    infos, errs = [], []
+    for _ in range(2):
+        N.set_determinism(4)
+        net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=400, batch=8, loss_angles=32, width=32, loss=loss))
+        infos.append(net.fit(y, data.light, data.view, np.arange(data.n_texels), seed=4, whitening=wh))
+        rec = D.postprocess(net.decode(net.encode(y), data.light, data.view), wh)
+        errs.append(np.sqrt(np.mean((rec - data.values) ** 2)))
+    assert infos[0]["loss"] == infos[1]["loss"] and errs[0] == errs[1]  # same seed, same numbers
+    # no divergence past the warm-up: within 1.3x of each texel's constant mean (RMS 0.053 on
+    # this toy; 400 tiny steps reach 1.03x with every loss, the preprocessed one included; an
+    # exp(.) loss that blows up lands far above)
+    const = np.sqrt(np.mean((data.values - data.values.mean(axis=0, keepdims=True)) ** 2))
+    assert np.isfinite(errs[0]) and errs[0] < 1.3 * const
+
+
+def test_neural_loss_errors(rng):
+    data = _tiny(rng)
+    y = D.preprocess(data.values, D.fit_whitening(data.values))
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=2, loss="weighted"))
+    with pytest.raises(Exception, match="whitening"):
+        net.fit(y, data.light, data.view, np.arange(data.n_texels))
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=2, loss="huber"))
+    with pytest.raises(Exception, match="unknown neural loss 'huber'"):
+        net.fit(y, data.light, data.view, np.arange(data.n_texels))
+
+
+def test_unified_weighted_loss_seeded(rng):
+    data = _tiny(rng)
+    losses = []
+    for _ in range(2):
+        N.set_determinism(0)
+        net = U.UnifiedBTF(U.UnifiedConfig(steps=20, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32,
+                                           loss="weighted"))
+        losses.append(net.fit([data], seed=0)["loss"])
+    assert losses[0] == losses[1] and np.isfinite(losses[0])
+
+
+def test_linear_pca_baseline_exact_on_low_rank(rng):
+    from pipeline.btf.fit import fit_btf
+
+    data = _tiny(rng)
+    m = fit_btf(data, "pca", 8, seed=0, train_crop=None, baselines=("linear_pca8",))
+    # _tiny's texels are of two kinds: the reflectance matrix (texels x 3 n) has rank 2, so a
+    # rank-8 PCA of the values is exact to float32 rounding (values up to ~0.3: 1e-6 is 100 ulp)
+    assert m["baselines"]["linear_pca8"]["rms"] < 1e-6
+    assert "rms_heldout_angles" in m["baselines"]["linear_pca8"]

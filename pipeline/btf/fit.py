@@ -39,9 +39,22 @@ def _pca_entry(y_train, wh, train, test, W, k, crop):
     return m, e
 
 
+def _linear_pca_entry(train, test, W, k, crop):
+    """PCA of the reflectance itself (no log, no whitening): the best rank-k linear model in the
+    units the RMS is reported in, a stricter baseline than the thesis's log-whitened PCA when
+    a model is trained on a reflectance-weighted loss."""
+    m = PC.fit_pca(train.values[:, crop], k)
+    m.coeffs = PC.project_pca(m, train.values)
+    e = {"rms": rms(m.reconstruct(), train.values), "n_coefficients": PC.pca_sizes(k, train.n_angles, train.n_texels)["total"],
+         "note": "PCA of the reflectance (no log transform, no whitening)"}
+    if W is not None:
+        e["rms_heldout_angles"] = rms(m.at(W), test.values)
+    return e
+
+
 def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int = 0, heldout: float = 0.2,
             train_crop: int | None = 32, config: dict | None = None, pretrained=None, out_dir=None,
-            progress: bool = False, baselines=("pca8", "pca16", "pca32") + INTERPOLATIONS) -> dict:
+            progress: bool = False, baselines=("pca8", "pca16", "pca32", "linear_pca8") + INTERPOLATIONS) -> dict:
     """Fit ``model`` on ``data`` and return the metrics (written to out_dir/metrics.json with the
     exported model when out_dir is given). Held-out: a seeded ``heldout`` fraction of the
     configurations, never seen by the fit. Training texels: the centred ``train_crop`` square
@@ -62,7 +75,11 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int =
         "n_train_texels": int(len(crop)), "log_eps": wh.eps}}
     base = {}
     for b in baselines:
-        if b.startswith("pca"):
+        if b.startswith("linear_pca"):
+            k = int(b[10:])
+            if k <= min(len(crop), 3 * train.n_angles):
+                base[b] = _linear_pca_entry(train, test, W, k, crop)
+        elif b.startswith("pca"):
             k = int(b[3:])
             if k <= min(len(crop), 3 * train.n_angles):
                 base[b] = _pca_entry(y, wh, train, test, W, k, crop)[1]
@@ -83,7 +100,7 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int =
         N.set_determinism(seed)
         cfg = N.NeuralConfig(latent=latent, **(config or {}))
         net = N.NeuralBTF(train.n_angles, cfg)
-        info = net.fit(y, train.light, train.view, crop, seed=seed, progress=progress)
+        info = net.fit(y, train.light, train.view, crop, seed=seed, progress=progress, whitening=wh)
         z = net.encode(y)
         yr = net.decode(z, train.light, train.view)
         sizes = N.neural_sizes(latent, train.n_angles, train.n_texels, cfg.width, cfg.hidden)

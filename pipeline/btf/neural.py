@@ -8,7 +8,12 @@ Thesis settings and what this implementation does on a CPU:
   1,500 angles, then a fully-connected layer to the latent (k = 8). Same here.
 * decoder: 4 hidden layers of 106 ReLU units, RGB out (35,725 parameters; PCA(8)'s V on 1508
   configurations has 36,192). Same here.
-* loss: L2 on the preprocessed values. Same.
+* loss: L2 on the preprocessed values (``loss="preprocessed"``). The errors are reported in
+  reflectance units, where a few highlight samples dominate the RMS and the log domain
+  discounts them; ``loss="weighted"`` keeps the log-domain L2 but weights each sample by its
+  first-order reflectance sensitivity ((x + eps) s)^2 (normalised to mean 1, plus ``blend`` of
+  the plain L2) after a ``warmup`` on the plain L2; ``loss="reflectance"`` is L2 on the
+  postprocessed values themselves (measured: unstable, worse than both at equal steps).
 * optimiser: SGD, batch 5 texels, lr 0.05, 400 epochs (5 h on a GTX 980 Ti). Here by default
   Adam (lr 2e-3, cosine decay), batches of ``batch`` texels, the loss on a random subset of
   ``loss_angles`` configurations per step, so that a fit takes minutes on a CPU;
@@ -97,6 +102,17 @@ class NeuralConfig:
     norm: str = "none"
     """encoder normalisation: none, or batch (thesis; with small batches its training-mode
     output differs from its inference output: measured 0.55 vs 0.75 RMS on shantung)"""
+    loss: str = "weighted"
+    """preprocessed: L2 on the log-whitened values (thesis); weighted: that L2 weighted by each
+    sample's first-order reflectance sensitivity (default; shantung 64x64, 6000 steps: RMS
+    0.0248 trained on all texels; preprocessed: 0.0342 trained on the central 32x32, and at
+    1500 steps on all texels 0.0595 against 0.0705); reflectance: L2 on the postprocessed values
+    exp(y s + m) - eps. The last two after ``warmup`` of the steps on the preprocessed L2 and
+    need the whitening in ``fit``"""
+    blend: float = 0.3
+    """weighted loss: weight of the plain preprocessed L2 next to the mean-1 reflectance weights"""
+    warmup: float = 0.25
+    """fraction of the steps trained on the preprocessed L2 before a reflectance loss"""
 
 
 class NeuralBTF:
@@ -114,14 +130,23 @@ class NeuralBTF:
         x = y[np.ix_(self.order, np.asarray(texels))]  # (P, B, 3); y[order] would copy all texels
         return torch.from_numpy(np.ascontiguousarray(np.transpose(x, (1, 2, 0))))  # (B, 3, P)
 
-    def fit(self, y, light, view, texels, seed: int = 0, progress: bool = False, log=None) -> dict:
+    def fit(self, y, light, view, texels, seed: int = 0, progress: bool = False, log=None, whitening=None) -> dict:
         """Train on preprocessed values y (P, T, 3) at configurations (light, view), texels
-        ``texels`` (indices into T). Returns {'loss': final smoothed loss, 'train_time_s', 'cpu_time_s'}."""
+        ``texels`` (indices into T); ``whitening`` (dataset.Whitening of y's T texels) for the
+        reflectance loss. Returns {'loss': final smoothed loss, 'train_time_s', 'cpu_time_s'}."""
         torch = _torch()
         c = self.config
         P = y.shape[0]
         if P != self.n_angles:
             raise RigTwinError(f"neural model built for {self.n_angles} configurations, got {P}")
+        if c.loss not in ("preprocessed", "reflectance", "weighted"):
+            raise RigTwinError(f"unknown neural loss {c.loss!r} (expected preprocessed, reflectance or weighted)")
+        if c.loss != "preprocessed" and whitening is None:
+            raise RigTwinError("neural loss 'reflectance' needs the whitening statistics")
+        n_warm = c.steps if c.loss == "preprocessed" else int(round(c.warmup * c.steps))
+        if whitening is not None:
+            w_mean = torch.from_numpy(np.asarray(whitening.mean, np.float32))
+            w_std = torch.from_numpy(np.asarray(whitening.std, np.float32))
         self.order = abrdf_order(light, view)
         dirs = torch.from_numpy(stereo_pairs(light, view))
         rng = np.random.default_rng([seed, 3])
@@ -150,18 +175,28 @@ class NeuralBTF:
             target = torch.from_numpy(np.ascontiguousarray(np.transpose(y[np.ix_(ang, b)], (1, 0, 2))))  # (B, S, 3)
             d = dirs[ang]
             inp = torch.cat([z[:, None, :].expand(-1, len(ang), -1), d[None].expand(len(b), -1, -1)], -1)
-            loss = torch.mean((self.decoder(inp) - target) ** 2)
+            pred = self.decoder(inp)
+            if step < n_warm:
+                loss = torch.mean((pred - target) ** 2)
+            elif c.loss == "weighted":  # reflectance error to first order: dx = (x + eps) s dy
+                sd = w_std[b][:, None, None]
+                w = (torch.exp(target * sd + w_mean[b][:, None, None]) * sd) ** 2
+                w = w / torch.mean(w)
+                loss = torch.mean((c.blend + w) * (pred - target) ** 2) / (1 + c.blend)
+            else:  # L2 in reflectance units; exp(.) - eps and the target's exp(.) - eps: eps cancels
+                m, sd = w_mean[b][:, None, None], w_std[b][:, None, None]
+                loss = torch.mean((torch.exp(pred * sd + m) - torch.exp(target * sd + m)) ** 2)
             opt.zero_grad()
             loss.backward()
             opt.step()
             if sched is not None:
                 sched.step()
             lv = loss.item()
-            smooth = lv if smooth is None else 0.98 * smooth + 0.02 * lv
+            smooth = lv if smooth is None or step == n_warm else 0.98 * smooth + 0.02 * lv
             if bar is not None:
                 bar.update(1)
                 if step % 20 == 0:
-                    bar.set_postfix(loss=f"{smooth:.4f}")
+                    bar.set_postfix(loss=f"{smooth:.4g}")
             if log is not None and step % 500 == 0:
                 log(step, smooth)
         if bar is not None:

@@ -142,7 +142,7 @@ def sampling_study(scene_path, patterns, views, out_dir, sample: int = 0, crop: 
 
                 N.set_determinism(seed)
                 net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=latent, steps=steps))
-                info = net.fit(y, L, V, np.arange(data.n_texels), seed=seed, progress=progress)
+                info = net.fit(y, L, V, np.arange(data.n_texels), seed=seed, progress=progress, whitening=wh)
                 z = net.encode(y)
                 row[f"rms_neural{latent}"] = rms(D.postprocess(net.decode(z, rl, rv), wh), ref.values)
                 row[f"rms_neural{latent}_sampled"] = rms(D.postprocess(net.decode(z, L, V), wh), data.values)
@@ -278,7 +278,7 @@ def angular_study(scene_path, out_dir, sample: int = 0, crop: int = 32, steps: i
     pca = PC.fit_pca(y, 8)
     N.set_determinism(seed)
     net = N.NeuralBTF(train.n_angles, N.NeuralConfig(steps=steps))
-    info = net.fit(y, train.light, train.view, np.arange(data.n_texels), seed=seed, progress=progress)
+    info = net.fit(y, train.light, train.view, np.arange(data.n_texels), seed=seed, progress=progress, whitening=wh)
     z = net.encode(y)
     res = {"material": data.name, "crop": crop, "n_train": int(len(tr)), "n_heldout": int(len(te)),
            "neural_train_time_s": info["train_time_s"], "heldout_rms": {}}
@@ -394,7 +394,7 @@ def unified_study(scene_path, out_dir, crop: int = 24, n_per_kind: int = 3, step
         y = D.preprocess(m.values, wh)
         N.set_determinism(seed)
         per = N.NeuralBTF(m.n_angles, N.NeuralConfig(steps=neural_steps))
-        pinfo = per.fit(y, m.light, m.view, np.arange(m.n_texels), seed=seed)
+        pinfo = per.fit(y, m.light, m.view, np.arange(m.n_texels), seed=seed, whitening=wh)
         zp = per.encode(y)
         rms_per = rms(D.postprocess(per.decode(zp, m.light, m.view), wh), m.values)
         pca8 = PC.fit_pca(y, 8)

@@ -52,6 +52,12 @@ class UnifiedConfig:
     lr: float = 2e-3
     """Adam, cosine decay (thesis: SGD lr 0.2)"""
     permute_rgb: bool = True
+    loss: str = "l1"
+    """l1: L1 on the log-whitened values (thesis); weighted: that L1 with first-order
+    reflectance weights (x + eps) s normalised to mean 1, plus ``blend`` times the plain L1
+    (the RMS is reported in reflectance units, dominated by the highlights the plain log-domain
+    L1 discounts)"""
+    blend: float = 0.3
     width: int = DECODER_WIDTH
     hidden: int = DECODER_HIDDEN
 
@@ -100,6 +106,8 @@ class UnifiedBTF:
         c = self.config
         if not materials:
             raise RigTwinError("unified model: no training materials")
+        if c.loss not in ("l1", "weighted"):
+            raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1 or weighted)")
         rng = np.random.default_rng([seed, 5])
         logs = [np.log(np.maximum(m.values, 0) + self.eps).astype(np.float32) for m in materials]
         dirs = [torch.from_numpy(stereo_pairs(m.light, m.view)) for m in materials]
@@ -131,7 +139,12 @@ class UnifiedBTF:
             z = self.encoder(dirs[k][inp], xin)
             d = dirs[k][out]
             pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
-            loss = torch.mean(torch.abs(pred - tgt))
+            if c.loss == "weighted":
+                w = torch.from_numpy(np.ascontiguousarray(np.transpose(np.exp(x[out]) * sd[None, :, None], (1, 0, 2))))
+                w = w / torch.mean(w)
+                loss = torch.mean((c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
+            else:
+                loss = torch.mean(torch.abs(pred - tgt))
             opt.zero_grad()
             loss.backward()
             opt.step()

@@ -1,0 +1,179 @@
+"""Issue 6's two model criteria on the twin's truth, side by side (reproducible: seeded, one
+thread; same arguments, same numbers).
+
+1. neural(8) vs PCA(8) on the default scene's sample 0 (shantung-like), thesis pattern
+   (1510 configurations; 1208 fitted, 302 held out), the centred 64 x 64 texels: RMS in
+   reflectance units at the fitted configurations (Table 4.1's "reconstruction error"), and
+   the same in the log-whitened domain. Target: neural <= 0.9 x PCA(8) (thesis 0.0375 / 0.0422).
+   PCA(8) is the thesis's baseline, PCA of the log-whitened matrix; ``linear_pca8`` (PCA of
+   the reflectance itself, the best rank-8 linear fit in the reported units) is printed too.
+2. unified(32) trained on twin material variants (pipeline.btf.study.material_variants), on
+   the default scene's 4 samples (held out): RMS at all configurations with the encoder given
+   100 % and 20 % of them, against a per-material neural(8) fitted on each (all configurations,
+   all texels). Target: unified <= 2 x per-material, and 20 % within a few % of 100 %.
+
+    .venv/bin/python benchmarks/btf_criteria.py [--part 1|2|all] [--out DIR]
+
+The defaults are the runs reported in issue 6 (about 10 min of one core for part 1 and 25 min
+for part 2 on an idle core); --quick runs a few hundred steps to check the script.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default.yaml"
+
+
+def criterion1(steps=6000, crop=64, loss="weighted", blend=0.3, seed=0):
+    from pipeline.btf.fit import fit_btf, truth_source
+
+    t0 = time.perf_counter()
+    data = truth_source(SCENE, 0, "thesis", crop)
+    m = fit_btf(data, "neural", 8, seed=seed, heldout=0.2, train_crop=None,
+                config={"steps": steps, "loss": loss, "blend": blend},
+                baselines=("pca8", "pca16", "linear_pca8", "barycentric"))
+    b = m["baselines"]
+    return {"material": data.name, "texels": list(data.shape), "n_train_configurations": m["data"]["n_train_configurations"],
+            "n_heldout_configurations": m["data"]["n_heldout_configurations"], "steps": steps, "loss": loss,
+            "neural8": {k: m.get(k) for k in ("rms", "rms_preprocessed", "rms_heldout_angles", "n_coefficients",
+                                              "train_time_s", "cpu_time_s")},
+            "pca8": {k: b["pca8"].get(k) for k in ("rms", "rms_preprocessed", "rms_heldout_angles", "n_coefficients")},
+            "pca16": {k: b["pca16"].get(k) for k in ("rms", "rms_preprocessed", "n_coefficients")},
+            "linear_pca8": {k: b["linear_pca8"].get(k) for k in ("rms", "rms_heldout_angles", "n_coefficients")},
+            "interp_barycentric_heldout": b["interp_barycentric"]["rms_heldout_angles"],
+            "ratio": m["rms"] / b["pca8"]["rms"], "ratio_preprocessed": m["rms_preprocessed"] / b["pca8"]["rms_preprocessed"],
+            "ratio_to_linear_pca8": m["rms"] / b["linear_pca8"]["rms"], "met": m["rms"] <= 0.9 * b["pca8"]["rms"],
+            "wall_s": time.perf_counter() - t0}
+
+
+def per_material(m, neural_steps=3000, neural_loss="weighted", seed=0):
+    """The per-material neural(8) (all configurations, all texels) and PCA(8) RMS on BTFData m."""
+    from pipeline.btf import dataset as D
+    from pipeline.btf import neural as N
+    from pipeline.btf import pca as PC
+    from pipeline.btf.fit import rms
+
+    wh = D.fit_whitening(m.values)
+    y = D.preprocess(m.values, wh)
+    N.set_determinism(seed)
+    per = N.NeuralBTF(m.n_angles, N.NeuralConfig(steps=neural_steps, loss=neural_loss))
+    info = per.fit(y, m.light, m.view, np.arange(m.n_texels), seed=seed, whitening=wh)
+    r_per = rms(D.postprocess(per.decode(per.encode(y), m.light, m.view), wh), m.values)
+    r_pca = rms(D.postprocess(PC.fit_pca(y, 8).reconstruct(), wh), m.values)
+    return r_per, r_pca, info["train_time_s"]
+
+
+def heldout_materials(crop=24):
+    from pipeline.btf import dataset as D
+    from twin.rig import DEFAULT_RIG, load_rig
+    from twin.sampling import make_pattern
+    from twin.scene import load_scene
+    from pipeline.btf.truth import crop_window
+
+    rig = load_rig(DEFAULT_RIG)
+    L, V = D.pattern_configurations(make_pattern("thesis"), rig)
+    scene = load_scene(SCENE)
+    return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
+
+
+def criterion2(n_per_kind=6, crop=24, steps=3000, unified_loss="weighted", neural_steps=3000, neural_loss="weighted",
+               seed=0, log=print):
+    import yaml
+
+    from pipeline.btf import dataset as D
+    from pipeline.btf import neural as N
+    from pipeline.btf import unified as U
+    from pipeline.btf.study import _material_scene, material_variants
+    from pipeline.btf.truth import crop_window
+    from twin.rig import DEFAULT_RIG, load_rig
+    from twin.sampling import make_pattern
+
+    t0 = time.perf_counter()
+    rig = load_rig(DEFAULT_RIG)
+    base = yaml.safe_load(SCENE.read_text())
+    L, V = D.pattern_configurations(make_pattern("thesis"), rig)
+    train = [D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
+                          name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
+    held = heldout_materials(crop)
+    N.set_determinism(seed)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss))
+    info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
+    res = {"n_train_materials": len(train), "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
+           "unified_loss": unified_loss, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
+           "neural_steps": neural_steps, "neural_loss": neural_loss, "materials": {}}
+    for m in held:
+        curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed)
+        r_per, r_pca, t_per = per_material(m, neural_steps, neural_loss, seed)
+        at = {r["fraction"]: r["rms"] for r in curve}
+        res["materials"][m.name] = {"unified32": at[1.0], "unified32_at_20pct": at[0.2], "neural8": r_per, "pca8": r_pca,
+                                    "ratio": at[1.0] / r_per, "ratio_20_to_100": at[0.2] / at[1.0],
+                                    "neural8_train_time_s": t_per, "curve": curve}
+        if log:
+            log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}")
+    ratios = [v["ratio"] for v in res["materials"].values()]
+    conv = [v["ratio_20_to_100"] for v in res["materials"].values()]
+    res.update({"max_ratio": max(ratios), "max_ratio_20_to_100": max(conv), "met": max(ratios) <= 2.0 and max(conv) <= 1.05,
+                "wall_s": time.perf_counter() - t0})
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--part", choices=("1", "2", "all"), default="all")
+    ap.add_argument("--quick", action="store_true", help="a few hundred steps (checks the script, not the criteria)")
+    ap.add_argument("--steps", type=int, help="criterion 1 neural steps (default 6000)")
+    ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 3000)")
+    ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 3000)")
+    ap.add_argument("--variants", type=int, default=6, help="criterion 2 training variants per material kind")
+    ap.add_argument("--out", help="write criteria.json here")
+    a = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    q = 300 if a.quick else None
+    out = {}
+    if a.part in ("1", "all"):
+        out["criterion1"] = criterion1(steps=a.steps or q or 6000)
+    if a.part in ("2", "all"):
+        out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 6 else a.variants,
+                                       steps=a.unified_steps or q or 3000, neural_steps=a.neural_steps or q or 3000)
+    print()
+    if "criterion1" in out:
+        c = out["criterion1"]
+        print(f"criterion 1: {c['material']} {c['texels'][0]}x{c['texels'][1]} texels, {c['n_train_configurations']} fitted / "
+              f"{c['n_heldout_configurations']} held-out configurations, neural {c['steps']} steps, loss {c['loss']}")
+        print(f"  {'':16s}{'RMS refl.':>11s}{'RMS log-wh.':>13s}{'held-out':>10s}{'coeffs':>9s}")
+        for k in ("neural8", "pca8", "pca16", "linear_pca8"):
+            e = c[k]
+            print(f"  {k:16s}{e['rms']:11.4f}{e.get('rms_preprocessed') or float('nan'):13.4f}"
+                  f"{e.get('rms_heldout_angles') or float('nan'):10.4f}{e['n_coefficients']:9d}")
+        print(f"  neural / pca8: {c['ratio']:.3f} (log-whitened {c['ratio_preprocessed']:.3f}); target <= 0.9 -> "
+              f"{'MET' if c['met'] else 'NOT MET'}; neural / linear_pca8 {c['ratio_to_linear_pca8']:.3f}; "
+              f"train {c['neural8']['train_time_s']:.0f} s wall, {c['neural8']['cpu_time_s']:.0f} s CPU")
+    if "criterion2" in out:
+        c = out["criterion2"]
+        print(f"criterion 2: unified(32) on {c['n_train_materials']} twin variants, {c['unified_steps']} steps (loss "
+              f"{c['unified_loss']}), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
+        print(f"  {'held-out':12s}{'unified':>9s}{'@20%':>9s}{'neural8':>9s}{'pca8':>9s}{'ratio':>8s}{'20/100':>8s}")
+        for n, v in c["materials"].items():
+            print(f"  {n:12s}{v['unified32']:9.4f}{v['unified32_at_20pct']:9.4f}{v['neural8']:9.4f}{v['pca8']:9.4f}"
+                  f"{v['ratio']:8.2f}{v['ratio_20_to_100']:8.3f}")
+        print(f"  max ratio {c['max_ratio']:.2f} (target <= 2), max 20%/100% {c['max_ratio_20_to_100']:.3f} -> "
+              f"{'MET' if c['met'] else 'NOT MET'}; unified train {c['unified_train_time_s']:.0f} s wall")
+    if a.out:
+        from twin import fileio
+
+        Path(a.out).mkdir(parents=True, exist_ok=True)
+        fileio.write_json(Path(a.out) / "criteria.json", out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
