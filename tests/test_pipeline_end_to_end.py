@@ -92,6 +92,19 @@ def test_dask_run_writes_the_same_textures(capture, processed):
     assert len(a) == 2
     for p in a:
         assert p.read_bytes() == (serial / "textures" / p.name).read_bytes()
+    # an existing cluster, as `--scheduler tcp://HOST:8786` names one
+    import logging
+
+    from dask.distributed import LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                      silence_logs=logging.ERROR) as cluster:
+        ext = capture / "btf_sched"
+        assert main(["process", str(capture / "cap"), "--out", str(ext), "--scheduler", cluster.scheduler_address,
+                     "--configs", "0,12", "--option", "heightfield=false", "--no-progress"]) == 0
+    assert json.loads((ext / "manifest.json").read_text())["workers"].startswith("tcp://")
+    for p in a:
+        assert p.read_bytes() == (ext / "textures" / p.name).read_bytes()
 
 
 def test_bad_inputs_name_the_file(capture, tmp_path, capsys):
