@@ -126,6 +126,17 @@ def _led_profile(cap, rig, scene, K, dist, noise, opts):
     return fit_led_profile(rgb, K, dist, rvec, tvec, joints, rig, mask.astype(bool))
 
 
+def upsample_height(h, factor: int, shape) -> np.ndarray:
+    """Bilinear upsampling of a height map on a grid ``factor`` times coarser (same origin
+    corner) to ``shape``, converting coarse-texel units to fine ones."""
+    from scipy.ndimage import map_coordinates
+
+    r = (np.arange(shape[0]) + 0.5) / factor - 0.5
+    c = (np.arange(shape[1]) + 0.5) / factor - 0.5
+    rr, cc = np.meshgrid(r, c, indexing="ij")
+    return (map_coordinates(np.asarray(h, float), [rr, cc], order=1, mode="nearest") * factor).astype(np.float32)
+
+
 def _gray_loader(path, method):
     def load():
         from pipeline.raw import demosaic, read_raw
@@ -422,6 +433,7 @@ def _per_image_stages(ex, cap, out, raw, ids, opts, meta, rig, scene, grid, K, d
         views = ex.map(modeling_view_task, [dict(base, path=str(p)) for p in mpaths], "modeling views")
         timings["modeling_poses"] = time.perf_counter() - t0
         t0 = time.perf_counter()
+        from pipeline.grid import holder_grid
         from pipeline.heightfield import reconstruct_height
         from pipeline.raw import demosaic, read_raw
 
@@ -445,19 +457,25 @@ def _per_image_stages(ex, cap, out, raw, ids, opts, meta, rig, scene, grid, K, d
             cams.append((Kb, dist, np.asarray(v["pose"]["rvec"]), np.asarray(v["pose"]["tvec"])))
         z0, z1 = (z * 1e-3 for z in opts["height_z_range_mm"])
         hopts = {} if opts["height_max_views"] is None else {"max_views": opts["height_max_views"]}
-        h = np.zeros(grid.shape, np.float32)
+        # the stereo grid: texels no finer than the images' pixels (at 1/16 a pixel covers 3 texels)
+        px_per_texel = grid.spacing * K[0, 0] / CAMERA_DISTANCE_M
+        dec = 2 ** int(max(0, math.floor(math.log2(1 / px_per_texel)))) if px_per_texel < 1 else 1
+        sgrid = holder_grid(rig, scene, decimate=dec) if dec > 1 else grid
+        hs = np.zeros(sgrid.shape, np.float32)
         per_sample = []
-        windows = range(len(grid.windows)) if grid.windows else [None]
+        windows = range(len(sgrid.windows)) if sgrid.windows else [None]
         for w in windows:  # one graph per sample: a 256^2 x 17 graph takes ~0.25 GB, the whole grid 4x that
-            res = reconstruct_height(images, cams, grid, z_range_m=(z0, z1), n_levels=opts["height_levels"],
+            res = reconstruct_height(images, cams, sgrid, z_range_m=(z0, z1), n_levels=opts["height_levels"],
                                      smoothness=opts["height_smoothness"], window=w, **hopts)
-            h[res.window] = res.height
+            hs[res.window] = res.height
             per_sample.append({"window": w, "views_used": len(res.views_used), "timings_s": res.timings_s,
                                "selection": res.selection})
         del images
+        h = hs if dec == 1 else upsample_height(hs, dec, grid.shape)
         height_path = out / "height.exr"
         write_exr(height_path, h)
         height_info = {"method": res.method, "per_sample": per_sample, "modeling_views": len(views), "binning": fbin,
+                       "grid_decimation": dec,
                        "frame_failures": [{"path": Path(v["path"]).name, "reason": v["frame"]["reason"]}
                                           for v in views if v["pose"] is None]}
         timings["heightfield"] = time.perf_counter() - t0

@@ -99,3 +99,17 @@ def test_pose_conversions():
     assert np.allclose(R2, R) and np.allclose(C, 0.9 * np.array([np.cos(np.pi / 4), 0, np.sin(np.pi / 4)]))
     Rz = cv2.Rodrigues(np.array([0, 0, np.radians(0.3)]))[0]
     assert rotation_error_deg(Rz @ R, R) == pytest.approx(0.3, abs=1e-9)
+
+
+def test_upsample_height_keeps_a_plane_and_converts_units():
+    from pipeline.process import upsample_height
+
+    # a tilted plane on a 2x coarser grid (coarse texel units): on the fine grid the same plane,
+    # heights doubled (fine texels are half as wide); bilinear interpolation is exact on a plane
+    rc, cc = np.mgrid[0:8, 0:8]
+    coarse = 0.3 * rc + 0.1 * cc
+    fine = upsample_height(coarse, 2, (16, 16))
+    rf, cf = np.mgrid[0:16, 0:16]
+    expect = 2 * (0.3 * ((rf + 0.5) / 2 - 0.5) + 0.1 * ((cf + 0.5) / 2 - 0.5))
+    inner = (slice(1, -1), slice(1, -1))  # the outer ring clamps to the edge texels
+    assert np.allclose(fine[inner], expect[inner], atol=1e-6)
