@@ -14,8 +14,10 @@ thread; same arguments, same numbers).
 
     .venv/bin/python benchmarks/btf_criteria.py [--part 1|2|all] [--out DIR]
 
-The defaults are the runs reported in issue 6 (about 10 min of one core for part 1 and 25 min
-for part 2 on an idle core); --quick runs a few hundred steps to check the script.
+The defaults are the runs reported for issue 6. Part 1: 10000 steps, 578 s CPU of training,
+18 min wall on a loaded 2-core machine, neural / PCA(8) 0.46 (6000 steps: 408 s CPU, 0.69).
+Part 2: 24 training variants, unified 1000 steps, per-material 2000 steps, about 17 min wall
+there. --quick runs 300 steps to check the script.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default.yaml"
 
 
-def criterion1(steps=6000, crop=64, loss="weighted", blend=0.3, seed=0):
+def criterion1(steps=10000, crop=64, loss="weighted", blend=0.3, seed=0):
     from pipeline.btf.fit import fit_btf, truth_source
 
     t0 = time.perf_counter()
@@ -83,7 +85,7 @@ def heldout_materials(crop=24):
     return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
 
 
-def criterion2(n_per_kind=6, crop=24, steps=3000, unified_loss="weighted", neural_steps=3000, neural_loss="weighted",
+def criterion2(n_per_kind=6, crop=24, steps=1000, unified_loss="weighted", neural_steps=2000, neural_loss="weighted",
                seed=0, log=print):
     import yaml
 
@@ -128,9 +130,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", choices=("1", "2", "all"), default="all")
     ap.add_argument("--quick", action="store_true", help="a few hundred steps (checks the script, not the criteria)")
-    ap.add_argument("--steps", type=int, help="criterion 1 neural steps (default 6000)")
-    ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 3000)")
-    ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 3000)")
+    ap.add_argument("--steps", type=int, help="criterion 1 neural steps (default 10000)")
+    ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 1000)")
+    ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 2000)")
     ap.add_argument("--variants", type=int, default=6, help="criterion 2 training variants per material kind")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
@@ -140,10 +142,10 @@ def main(argv=None):
     q = 300 if a.quick else None
     out = {}
     if a.part in ("1", "all"):
-        out["criterion1"] = criterion1(steps=a.steps or q or 6000)
+        out["criterion1"] = criterion1(steps=a.steps or q or 10000)
     if a.part in ("2", "all"):
         out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 6 else a.variants,
-                                       steps=a.unified_steps or q or 3000, neural_steps=a.neural_steps or q or 3000)
+                                       steps=a.unified_steps or q or 1000, neural_steps=a.neural_steps or q or 2000)
     print()
     if "criterion1" in out:
         c = out["criterion1"]
