@@ -162,6 +162,39 @@ def bench_dask(capture_dir=None, workers: int = 2) -> dict:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _numpy_work(_):
+    a = np.random.default_rng(0).random((1500, 2000)).astype(np.float32)
+    for _ in range(40):
+        a = np.sqrt(a * 1.0001 + 0.5)
+    return float(a[0, 0])
+
+
+def _python_work(_):
+    s = 0
+    for i in range(3_000_000):
+        s += i * i % 7
+    return s
+
+
+def bench_ceiling(workers: int = 2) -> dict:
+    """The machine's own ceiling for ``workers`` processes: speed-up of a memory-bound numpy
+    loop (float32 frames, as the HDR merge streams them) and of a compute-bound pure-Python loop."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    out = {}
+    for name, fn in (("numpy", _numpy_work), ("python", _python_work)):
+        t = time.perf_counter()
+        for i in range(2 * workers):
+            fn(i)
+        serial = time.perf_counter() - t
+        with ProcessPoolExecutor(workers) as ex:
+            list(ex.map(fn, range(workers)))  # start the processes
+            t = time.perf_counter()
+            list(ex.map(fn, range(2 * workers)))
+            out[name] = serial / (time.perf_counter() - t)
+    return out
+
+
 def print_dask(r: dict):
     print(f"per-configuration stage, {r['configurations']} configurations: serial {r['serial_s']:.1f} s, "
           f"dask x{r['workers']} {r['dask_s']:.1f} s; speed-up {r['speedup']:.2f} (target >= 1.6); "
@@ -187,6 +220,9 @@ def main(argv=None):
     if not a.skip_dask:
         out["dask"] = bench_dask(a.capture)
         print_dask(out["dask"])
+        c = bench_ceiling()
+        print(f"  this machine's ceiling for 2 processes: memory-bound numpy loop {c['numpy']:.2f}x, "
+              f"pure-Python loop {c['python']:.2f}x")
     return out
 
 

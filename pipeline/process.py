@@ -261,6 +261,16 @@ def configuration_task(t: dict) -> dict:
     return rec
 
 
+def _warm_worker(capture):
+    """Per worker, once: the modules and the capture's rig, scene and grid (``_ctx``)."""
+    import importlib
+
+    for m in ("btf_io", "frame", "hdr", "radiometry", "rectify", "raw"):
+        importlib.import_module(f"pipeline.{m}")
+    _limit_threads()
+    _ctx(capture)
+
+
 def _limit_threads():
     """One thread per task: the graph's parallelism is across tasks."""
     try:
@@ -275,8 +285,8 @@ class _Executor:
     """Runs task lists serially (workers=0), on a local dask cluster started once (workers=None:
     one worker per core) or on an existing scheduler; results in task order."""
 
-    def __init__(self, workers, scheduler, progress):
-        self.workers, self.scheduler, self.progress = workers, scheduler, progress
+    def __init__(self, workers, scheduler, progress, capture=None):
+        self.workers, self.scheduler, self.progress, self.capture = workers, scheduler, progress, capture
         self.cluster = self.client = None
 
     @property
@@ -285,7 +295,9 @@ class _Executor:
 
     def __enter__(self):
         if not self.serial:
-            self._client()  # start the workers before any stage is timed
+            self._client()  # start the workers and load what every task needs before any stage is timed
+            if self.capture is not None:
+                self.client.run(_warm_worker, str(self.capture))
         return self
 
     def __exit__(self, *exc):
@@ -412,7 +424,7 @@ def process(capture_dir, out_dir, *, raw_dir=None, workers=None, scheduler=None,
     timings["radiometry"] = time.perf_counter() - t0
     stages["radiometry"] = "pipeline.radiometry.calibrate_capture, pipeline.illumination.fit_led_profile"
 
-    with _Executor(workers, scheduler, progress) as ex:
+    with _Executor(workers, scheduler, progress, capture=cap) as ex:
         manifest = _per_image_stages(ex, cap, out, raw, ids, opts, meta, rig, scene, grid, K, dist, rad, led,
                                      intrinsics, colour, info, timings, stages, t_start)
     write_manifest(out, manifest)
