@@ -50,9 +50,10 @@ PRESETS = {
     # a few dozen configurations at 1/16 scale: minutes on 2 cores
     "ci": Preset("ci", n_views=8, n_lights=4, grid_n=4, scale=1 / 16, spp=4, modeling_views=24, time_scale=200.0,
                  workers=None, fit_latent=8, fit_crop=24, fit_epochs=None, truth_supersample=2),
-    # the thesis protocol at full scale: a workstation or a cluster (--scheduler)
+    # the thesis protocol at full scale: a workstation or a cluster (--scheduler); the emulated run
+    # at 50x (the bus emulation is tested there), the rendering at the twin camera's own pace
     "full": Preset("full", n_views=None, n_lights=None, grid_n=None, scale=1.0, spp=64, modeling_views=None,
-                   time_scale=1.0, workers=None, fit_latent=8, fit_crop=128, fit_epochs=None, truth_supersample=4),
+                   time_scale=50.0, workers=None, fit_latent=8, fit_crop=128, fit_epochs=None, truth_supersample=4),
 }
 
 
