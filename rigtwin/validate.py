@@ -41,7 +41,7 @@ class Preset:
     workers: int | None          # dask workers of the processing (None: the machine's cores)
     fit_latent: int              # latent size of the neural model
     fit_crop: int                # texels across the fitted crop of each sample
-    fit_epochs: int | None       # training length (None: the fit command's default)
+    fit_steps: int | None       # training length (None: the fit command's default)
     truth_supersample: int       # rays per texel side of the true reflectance (twin.capture)
     seed: int = 0
 
@@ -49,11 +49,11 @@ class Preset:
 PRESETS = {
     # a few dozen configurations at 1/16 scale: minutes on 2 cores
     "ci": Preset("ci", n_views=8, n_lights=4, grid_n=4, scale=1 / 16, spp=4, modeling_views=24, time_scale=200.0,
-                 workers=None, fit_latent=8, fit_crop=24, fit_epochs=None, truth_supersample=2),
+                 workers=None, fit_latent=8, fit_crop=24, fit_steps=None, truth_supersample=2),
     # the thesis protocol at full scale: a workstation or a cluster (--scheduler); the emulated run
     # at 50x (the bus emulation is tested there), the rendering at the twin camera's own pace
     "full": Preset("full", n_views=None, n_lights=None, grid_n=None, scale=1.0, spp=64, modeling_views=None,
-                   time_scale=50.0, workers=None, fit_latent=8, fit_crop=128, fit_epochs=None, truth_supersample=4),
+                   time_scale=50.0, workers=None, fit_latent=8, fit_crop=128, fit_steps=None, truth_supersample=4),
 }
 
 
@@ -245,14 +245,14 @@ def stage_fit(s: Settings, proc):
     c = p.fit_crop  # the centred crop of sample 0 (the shantung of the default scene)
     r0, c0 = (rs.start + rs.stop - c) // 2, (cs.start + cs.stop - c) // 2
     window = f"{r0}:{r0 + c},{c0}:{c0 + c}"
-    inputs = {"process": proc.outputs_sha256, "latent": p.fit_latent, "window": window, "epochs": p.fit_epochs,
+    inputs = {"process": proc.outputs_sha256, "latent": p.fit_latent, "window": window, "epochs": p.fit_steps,
               "seed": p.seed, "software": _pipeline_sha()}
 
     def work(d):
         args = ["fit", str(proc.dir), "--model", "neural", "--latent", str(p.fit_latent), "--window", window,
                 "--train-crop", "0", "--out", str(d), "--seed", str(p.seed)]
-        if p.fit_epochs:
-            args += ["--steps", str(p.fit_epochs)]
+        if p.fit_steps:
+            args += ["--steps", str(p.fit_steps)]
         if not s.progress:
             args.append("--no-progress")
         if cli(args) != 0:
