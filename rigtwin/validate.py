@@ -245,7 +245,7 @@ def stage_fit(s: Settings, proc):
     c = p.fit_crop  # the centred crop of sample 0 (the shantung of the default scene)
     r0, c0 = (rs.start + rs.stop - c) // 2, (cs.start + cs.stop - c) // 2
     window = f"{r0}:{r0 + c},{c0}:{c0 + c}"
-    inputs = {"process": proc.outputs_sha256, "latent": p.fit_latent, "window": window, "epochs": p.fit_steps,
+    inputs = {"process": proc.outputs_sha256, "latent": p.fit_latent, "window": window, "steps": p.fit_steps,
               "seed": p.seed, "software": _pipeline_sha()}
 
     def work(d):
