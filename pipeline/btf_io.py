@@ -6,7 +6,6 @@ Every file is written under a temporary name and renamed, so an interrupted run 
 files only."""
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
@@ -99,12 +98,7 @@ def write_manifest(btf_dir, manifest: dict):
 
 def read_manifest(btf_dir) -> dict:
     path = Path(btf_dir) / MANIFEST
-    try:
-        m = json.loads(path.read_text())
-    except OSError as e:
-        raise RigTwinError(f"{path}: no BTF manifest ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise RigTwinError(f"{path}: not valid JSON ({e})") from None
+    m = fileio.read_json(path, "no BTF manifest")
     if m.get("format") != FORMAT:
         raise RigTwinError(f"{path}: format {m.get('format')!r}, expected {FORMAT!r}")
     for key in ("grid", "configurations"):

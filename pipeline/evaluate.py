@@ -36,7 +36,6 @@ them; ``EVAL_KEYS``):
 """
 from __future__ import annotations
 
-import json
 import math
 import time
 from pathlib import Path
@@ -55,12 +54,7 @@ ELEVATION_BANDS_DEG = (0, 15, 30, 45, 60, 75, 90.01)
 
 
 def _load_json(path):
-    try:
-        return json.loads(Path(path).read_text())
-    except OSError as e:
-        raise RigTwinError(f"{path}: cannot read ({e.strerror})") from None
-    except json.JSONDecodeError as e:
-        raise RigTwinError(f"{path}: not valid JSON ({e})") from None
+    return fileio.read_json(path)
 
 
 def rotation_error_deg(R_a, R_b) -> float:

@@ -200,6 +200,19 @@ def _select_views(cameras, min_elevation, max_views, max_elevation=math.pi / 2):
     return [idx[i] for i in sorted(chosen)]
 
 
+def _prepare_views(images, cameras, level_grid: TexelGrid, prefilter: bool) -> list:
+    """Per view (image, K, dist, rvec, tvec), the image area-downsampled to about the level's
+    texel footprint (rounded down) when ``prefilter``."""
+    prepared = []
+    for img, (K, dist, rvec, tvec) in zip(images, cameras):
+        f = 1
+        if prefilter:
+            f = int(level_grid.spacing * K[0][0] / np.linalg.norm(_camera_centre(rvec, tvec)))
+        im, Kf = _prefilter(img, K, f)
+        prepared.append((im, Kf, np.asarray(dist, float), rvec, tvec))
+    return prepared
+
+
 def cost_volume(images, cameras, level_grid: TexelGrid, base_m, offsets_m, *, patch_radius=1,
                 contrast_floor=0.02, prefilter=True):
     """(depths, ny, nx) cost 1 - mean pairwise NCC of the views at the level grid's points
@@ -207,14 +220,7 @@ def cost_volume(images, cameras, level_grid: TexelGrid, base_m, offsets_m, *, pa
     middle depth). ``images`` are grey (H, W) float arrays, ``cameras`` (K, dist, rvec, tvec)."""
     xy = level_grid.points()[..., :2]
     ny, nx = level_grid.shape
-    prepared = []
-    for img, (K, dist, rvec, tvec) in zip(images, cameras):
-        f = 1
-        if prefilter:
-            depth = np.linalg.norm(_camera_centre(rvec, tvec))
-            f = int(level_grid.spacing * K[0][0] / depth)  # texel footprint in pixels, rounded down
-        im, Kf = _prefilter(img, K, f)
-        prepared.append((im, Kf, np.asarray(dist, float), rvec, tvec))
+    prepared = _prepare_views(images, cameras, level_grid, prefilter)
     cost = np.ones((len(offsets_m), ny, nx), np.float32)
     n_seen = np.zeros((ny, nx), np.int32)
     for k, off in enumerate(offsets_m):
@@ -309,13 +315,7 @@ def pair_cost_volume(images, cameras, level_grid: TexelGrid, base_m, offsets_m, 
 
     xy = level_grid.points()[..., :2]
     ny, nx = level_grid.shape
-    prepared = []
-    for img, (K, dist, rvec, tvec) in zip(images, cameras):
-        f = 1
-        if prefilter:
-            f = int(level_grid.spacing * K[0][0] / np.linalg.norm(_camera_centre(rvec, tvec)))
-        im, Kf = _prefilter(img, K, f)
-        prepared.append((im, Kf, np.asarray(dist, float), rvec, tvec))
+    prepared = _prepare_views(images, cameras, level_grid, prefilter)
     k = (2 * patch_radius + 1,) * 2
     cost = np.ones((len(offsets_m), ny, nx), np.float32)
     n_seen = np.zeros((ny, nx), np.int32)

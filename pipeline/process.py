@@ -17,7 +17,6 @@ deterministic: a serial run writes the same bytes.
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -47,12 +46,9 @@ def read_capture(capture_dir) -> dict:
     frame targets and calibration objects; never the truth)."""
     cap = Path(capture_dir)
     path = cap / "capture.json"
-    try:
-        meta = json.loads(path.read_text())
-    except OSError as e:
-        raise ProcessError(f"{path}: cannot read ({e.strerror}); is {cap} a capture folder?") from None
-    except json.JSONDecodeError as e:
-        raise ProcessError(f"{path}: not valid JSON ({e})") from None
+    from twin import fileio
+
+    meta = fileio.read_json(path, f"cannot read; is {cap} a capture folder?", ProcessError)
     for key in ("scene", "rig", "scale"):
         if key not in meta:
             raise ProcessError(f"{path}: missing field {key!r}")

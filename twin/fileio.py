@@ -31,6 +31,20 @@ def atomic_path(path):
             os.unlink(tmp)
 
 
+def read_json(path, missing: str = "cannot read", error=None):
+    """JSON file -> object; a missing/unreadable file or invalid JSON raises ``error`` (default
+    RigTwinError) with a message naming the file (``missing`` says what it should have been)."""
+    from twin.errors import RigTwinError
+
+    error = error or RigTwinError
+    try:
+        return json.loads(Path(path).read_text())
+    except OSError as e:
+        raise error(f"{path}: {missing} ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not valid JSON ({e})") from None
+
+
 def write_bytes(path, data: bytes):
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(data)

@@ -23,6 +23,16 @@ from . import pca as PC
 from .fit import rms
 
 
+def _save_figure(fig, path):
+    """Lay out, write the PNG atomically, close."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    with fileio.atomic_path(path) as tmp:
+        fig.savefig(str(tmp), dpi=110, format="png")
+    plt.close(fig)
+
+
 # ---------------------------------------------------------------------------------------------
 # patterns and their capture time
 
@@ -187,10 +197,7 @@ def _plot_sampling(rows, path):
         a.grid(alpha=0.3)
     ax[1].legend(fontsize=7)
     fig.suptitle("Held-out error against sampling density")
-    fig.tight_layout()
-    with fileio.atomic_path(path) as tmp:
-        fig.savefig(str(tmp), dpi=110, format="png")
-    plt.close(fig)
+    _save_figure(fig, path)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -441,7 +448,4 @@ def _plot_fractions(res, path):
         a.grid(alpha=0.3)
     ax[1].legend(fontsize=7)
     fig.suptitle("Unified model on held-out materials against the fraction of input angles (thesis Fig. 5.7)")
-    fig.tight_layout()
-    with fileio.atomic_path(path) as tmp:
-        fig.savefig(str(tmp), dpi=110, format="png")
-    plt.close(fig)
+    _save_figure(fig, path)
