@@ -50,8 +50,13 @@ class TexelGrid:
 
 def holder_grid(rig, scene, decimate: int = 1) -> TexelGrid:
     """The grid for a scene's samples in a rig's holder; ``decimate`` k keeps every k-th texel
-    spacing (k times coarser, for quick runs). Sample windows are the slots' quadrants."""
-    from twin.scene import slot_placement
+    spacing (k times coarser, for quick runs). Sample windows are the squares extracted from the
+    samples (twin.scene.extract_square; the slots' quadrants without an extract); on a decimated
+    grid an extract's window grows to the coarse texels covering it plus one ring, so that
+    upsampling a coarse map to the full grid reads no texel outside a window."""
+    import math
+
+    from twin.scene import extract_square
 
     A = rig.geometry.holder.aperture
     if scene.samples:
@@ -63,9 +68,14 @@ def holder_grid(rig, scene, decimate: int = 1) -> TexelGrid:
     n = int(round(A / d))
     windows = []
     for s in scene.samples:
-        centre, side = slot_placement(rig, s.slot)
-        c0 = int(round((centre[0] - side / 2 + A / 2) / d))
-        r0 = int(round((centre[1] - side / 2 + A / 2) / d))
+        centre, side = extract_square(rig, scene, s)
+        x0, y0 = centre[0] - side / 2 + A / 2, centre[1] - side / 2 + A / 2
+        if decimate > 1 and scene.extract is not None:
+            c0, r0 = (max(0, math.floor(v / d + 1e-6) - 1) for v in (x0, y0))
+            c1, r1 = (min(n, math.ceil((v + side) / d - 1e-6) + 1) for v in (x0, y0))
+            windows.append((r0, r1, c0, c1))
+            continue
+        c0, r0 = int(round(x0 / d)), int(round(y0 / d))
         k = int(round(side / d))
         windows.append((r0, r0 + k, c0, c0 + k))
     return TexelGrid(-A / 2 + d / 2, -A / 2 + d / 2, d, n, n, tuple(windows))

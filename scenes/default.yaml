@@ -34,6 +34,10 @@ samples:
   #    maps: {albedo: maps/albedo.png, height: maps/height.exr, roughness: 0.4, specular: 0.04,
   #           anisotropy: 0.0, tangent_deg: 0.0}}
 
+extract_mm: 40                  # the square the pipeline extracts from each sample's centre (thesis,
+                                #   appendix B: a 4x4 cm region of each of four samples); the truth
+                                #   and the region render cover it. null: the whole 50 mm slot
+
 frame:                          # holder frame, dark anodised aluminium (assumption)
   lip_mm: 0.5                   # top face above the sample plane
   albedo: 0.04
@@ -45,8 +49,9 @@ frame:                          # holder frame, dark anodised aluminium (assumpt
     rgb: [0.05, 0.55, 0.08]
 
 region:                         # region rendering: only the pixels the pipeline reads
-  shape: samples_and_targets    # the aperture and each target ellipse grown by target_margin_mm
-                                #   (the frame between them stays black); holder: the whole
+  shape: samples_and_targets    # the extracted squares (from their lowest to highest point) and each
+                                #   target ellipse grown by target_margin_mm (the frame and the
+                                #   slots' borders stay black); holder: the whole
                                 #   square below (frame detection works with either)
   half_size_mm: 71              # targets' outer edge (67.5 mm) + 3.5 mm
   target_margin_mm: 3

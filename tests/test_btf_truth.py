@@ -18,7 +18,7 @@ def test_truth_abrdf_matches_true_reflectance(scene, rig):
     from pipeline.btf.truth import truth_abrdf
     from twin import render
     from twin.optics import instrument_pose
-    from twin.scene import slot_placement
+    from twin.scene import extract_window, slot_placement
 
     q = np.radians([20.0, 50.0, 200.0, 35.0])
     full = render.true_reflectance(scene, rig, q, sample=0)
@@ -33,7 +33,8 @@ def test_truth_abrdf_matches_true_reflectance(scene, rig):
     lgt = (Cl - p) / np.linalg.norm(Cl - p)
     got = truth_abrdf(scene, rig, 0, lgt[None], v[None], window=(slice(r, r + 1), slice(col, col + 1)))[0, 0, 0]
     # same BSDF evaluation in float32; only the height-induced direction change differs
-    assert np.allclose(got, full[r, col], rtol=1e-3, atol=1e-6)
+    rs, cs = extract_window(rig, scene, scene.samples[0])  # true_reflectance covers the extract
+    assert np.allclose(got, full[r - rs.start, col - cs.start], rtol=1e-3, atol=1e-6)
 
 
 def test_cli_fit_pca_on_truth(tmp_path, capsys):

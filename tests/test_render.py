@@ -300,7 +300,7 @@ def test_supersampled_truth_is_the_rendered_mean(scene, rig, jit_variant):
     C, Rw = camera_pose(rig, sc, q)
     g = holder_grid(rig, sc)
     h = np.zeros(g.shape)
-    h[g.sample_window(0)] = sc.samples[0].maps["height"] / g.spacing
+    h[g.sample_window(0)] = R.true_heightfield(sc, rig, 0)  # the extracted square
     tex = rectify(img, cam.K, np.array(cam.dist), *rvec_tvec(C, Rw), g, height=h)[g.sample_window(0)]
     P = g.points(h)[g.sample_window(0)].reshape(-1, 3)
     L, _ = instrument_pose(rig, sc, q, "light")
@@ -400,3 +400,32 @@ def test_samples_and_targets_region(scene, rig):
     assert np.all(m_holder[m_tight]) and m_tight.sum() < 0.6 * m_holder.sum()
     t = np.round(R.frame_target_truth(scene, rig, q, 1 / 32)["pixels"]).astype(int)
     assert all(m_tight[v, u] for u, v in t)
+
+
+@pytest.mark.parametrize("el_deg", [90.0, 45.0, 5.0])
+def test_region_holds_every_extracted_texel(scene, rig, el_deg):
+    """The samples' region is the box of each extract from its lowest to its highest point:
+    the 2 x 2 pixels a bilinear read of every extracted texel centre at its true height takes
+    lie inside it (a corduroy ridge's top moves up to its height across the view in the image,
+    0.6 mm = 2.6 px at scale 1/4: more than the 2 px margin), and the slots' borders outside
+    the extracts are not rendered."""
+    from twin.optics import project, region_mask
+    from twin.scene import extract_window, texel_centres
+
+    q = np.radians([30.0, el_deg, 210.0, 45.0])
+    cam = camera_model(rig, scene, 1 / 4)
+    C, Rm = camera_pose(rig, scene, q)
+    mask = region_mask(cam, C, Rm, R.subject_polygons(scene, rig, "samples"), scene.region_margin_px)
+    for s in scene.samples:
+        P = texel_centres(rig, s)[extract_window(rig, scene, s)].reshape(-1, 3)
+        uv0 = np.floor(project(cam, C, Rm, P)).astype(int)
+        for du, dv in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            u, v = uv0[:, 0] + du, uv0[:, 1] + dv
+            assert ((u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)).all()
+            assert mask[v, u].all(), (s.name, du, dv)
+    # the slot's border (outside the extract, on the sample plane) is not rendered at the zenith
+    if el_deg == 90.0:
+        s = scene.samples[2]
+        P = texel_centres(rig, s)[3:6, 3:6].reshape(-1, 3)
+        uv = np.round(project(cam, C, Rm, P)).astype(int)
+        assert not mask[uv[:, 1], uv[:, 0]].any()

@@ -200,6 +200,28 @@ def square_polygon(half: float, z: float = 0.0, n: int = 65) -> np.ndarray:
     return np.column_stack([xy, np.full(len(xy), z)])
 
 
+def box_polygons(half: float, z0: float, z1: float, centre=(0.0, 0.0), n: int = 65) -> list:
+    """World polygons of the box |x - cx|, |y - cy| <= half, z0 <= z <= z1: its bottom, its top
+    and its four sides (edges sampled densely, as square_polygon); the union of their images is
+    the box's image, for a region that must hold every point of a relief."""
+    c = np.array([centre[0], centre[1], 0.0])
+    polys = [square_polygon(half, z0, n) + c]
+    if z1 > z0:
+        polys.append(square_polygon(half, z1, n) + c)
+        s = np.linspace(-half, half, n)
+        zs = np.linspace(z0, z1, max(2, n // 8))
+        for ax, sign in ((0, 1), (0, -1), (1, 1), (1, -1)):
+            edge = np.zeros((n, 3))
+            edge[:, ax], edge[:, 1 - ax] = sign * half, s
+            lo, hi = edge + [0, 0, z0], (edge + [0, 0, z1])[::-1]
+            up = np.zeros((len(zs), 3))
+            up[:, ax], up[:, 1 - ax], up[:, 2] = sign * half, half, zs
+            down = up[::-1].copy()
+            down[:, 1 - ax] = -half
+            polys.append(np.concatenate([lo, up, hi, down]) + c)
+    return polys
+
+
 def region_mask(cam: CameraModel, C, R, polygons, margin_px: float = 0.0) -> np.ndarray:
     """(H, W) bool: pixels whose centre lies (to cv2.fillPoly's 1/256 px) inside the image of any
     of the world polygons (each (n, 3)), grown by ``margin_px``. A polygon reaching behind the

@@ -41,8 +41,9 @@ import numpy as np
 
 from twin.errors import RigTwinError
 from twin.optics import (apply_lens, blur_radius_px, camera_model, camera_pose, dilate, instrument_pose,
-                         project, region_mask, square_polygon)
-from twin.scene import SUBJECTS, Scene, colorchecker_layout, frame_targets, slot_placement, target_poses
+                         project, region_mask, square_polygon, box_polygons)
+from twin.scene import (SUBJECTS, Scene, colorchecker_layout, extract_square, extract_window, frame_targets,
+                        slot_placement, target_poses)
 
 LIGHTINGS = ("led", "ceiling", "dark")
 _LLVM_CANDIDATES = ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
@@ -261,17 +262,39 @@ def _register_plugins(mi):
             self.m_components = [d, g]
             self.m_flags = d | g
 
-        def _local(self, si, active):
+        def _state(self, ctx, si, active):
+            """Everything a call needs from the textures, looked up once per call."""
             p = self.params.eval_3(si, active)
             t = self.tangent.eval_3(si, active)
-            # tangent angle from the world +x axis projected on the shading plane (continuous
-            # across triangles, unlike dp/du: no faceted highlights, no dependence on which of
-            # two triangles sharing an edge a ray is reported to hit)
-            th = 0.5 * dr.atan2(t.y, t.x) + dr.atan2(si.sh_frame.t.x, si.sh_frame.s.x)
-            c, s = dr.cos(th), dr.sin(th)
+            a = self.albedo.eval(si, active)
+            f0 = p.x
+            # thread direction: angle t from the world +x axis projected on the shading plane
+            # (continuous across triangles, unlike dp/du: no faceted highlights, no dependence
+            # on which of two triangles sharing an edge a ray is reported to hit), as cos/sin of
+            # t + phi without trigonometric calls: (cos 2t, sin 2t) -> half angle with cos t >= 0
+            # (the GGX lobe is symmetric under tangent -> -tangent), phi the angle of the world
+            # +x axis in the shading frame
+            r = dr.maximum(dr.sqrt(dr.fma(t.x, t.x, t.y * t.y)), 1e-12)
+            c2 = dr.clip(t.x / r, -1, 1)
+            ct = dr.sqrt(dr.maximum(0.5 * (1 + c2), 0))
+            st = dr.mulsign(dr.sqrt(dr.maximum(0.5 * (1 - c2), 0)), t.y)
+            fx, fy = si.sh_frame.s.x, si.sh_frame.t.x
+            rf = dr.rsqrt(dr.maximum(dr.fma(fx, fx, fy * fy), 1e-30))
+            cp, sp = fx * rf, fy * rf
+            c, s = ct * cp - st * sp, st * cp + ct * sp
             alpha = dr.maximum(p.y, 1e-3)
             distr = mi.MicrofacetDistribution(mi.MicrofacetType.GGX, dr.maximum(alpha * (1 - p.z), 1e-3), alpha, True)
-            return p.x, c, s, distr
+            dif = ctx.is_enabled(mi.BSDFFlags.DiffuseReflection, 0)
+            glo = ctx.is_enabled(mi.BSDFFlags.GlossyReflection, 1)
+            wd = (1 - f0) * dr.mean(a)
+            cos_i = mi.Frame3f.cos_theta(si.wi)
+            ws = f0 + (1 - f0) * dr.power(1 - dr.clip(cos_i, 0, 1), 5)
+            ps = dr.clip(ws / dr.maximum(ws + wd, 1e-8), 0.05, 0.95)
+            if not dif:
+                ps = mi.Float(1.0)
+            if not glo:
+                ps = mi.Float(0.0)
+            return f0, c, s, distr, ps, a, dif, glo
 
         @staticmethod
         def _rot(v, c, s):  # shading frame -> tangent-aligned frame
@@ -281,23 +304,8 @@ def _register_plugins(mi):
         def _unrot(v, c, s):
             return mi.Vector3f(c * v.x - s * v.y, s * v.x + c * v.y, v.z)
 
-        def _probs(self, ctx, si, f0, active):
-            dif = ctx.is_enabled(mi.BSDFFlags.DiffuseReflection, 0)
-            glo = ctx.is_enabled(mi.BSDFFlags.GlossyReflection, 1)
-            a = self.albedo.eval(si, active)
-            wd = (1 - f0) * dr.mean(a)
-            cos_i = mi.Frame3f.cos_theta(si.wi)
-            ws = f0 + (1 - f0) * dr.power(1 - dr.clip(cos_i, 0, 1), 5)
-            ps = dr.clip(ws / dr.maximum(ws + wd, 1e-8), 0.05, 0.95)
-            if not dif:
-                ps = mi.Float(1.0)
-            if not glo:
-                ps = mi.Float(0.0)
-            return ps, a, dif, glo
-
-        def _eval_pdf(self, ctx, si, wo, active):
-            f0, c, s, distr = self._local(si, active)
-            ps, a, dif, glo = self._probs(ctx, si, f0, active)
+        def _eval_pdf(self, ctx, si, wo, active, st=None):
+            f0, c, s, distr, ps, a, dif, glo = self._state(ctx, si, active) if st is None else st
             cos_i, cos_o = mi.Frame3f.cos_theta(si.wi), mi.Frame3f.cos_theta(wo)
             active = active & (cos_i > 0) & (cos_o > 0)
             wi_t, wo_t = self._rot(si.wi, c, s), self._rot(wo, c, s)
@@ -322,19 +330,20 @@ def _register_plugins(mi):
             return self._eval_pdf(ctx, si, wo, active)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
-            f0, c, s, distr = self._local(si, active)
-            ps, _, _, _ = self._probs(ctx, si, f0, active)
+            st = self._state(ctx, si, active)
+            _, c, s, distr, ps = st[:5]
             glossy = sample1 < ps
             wo_d = mi.warp.square_to_cosine_hemisphere(sample2)
-            m, _ = distr.sample(self._rot(si.wi, c, s), sample2)
-            wo_g = self._unrot(mi.reflect(self._rot(si.wi, c, s), m), c, s)
+            wi_t = self._rot(si.wi, c, s)
+            m, _ = distr.sample(wi_t, sample2)
+            wo_g = self._unrot(mi.reflect(wi_t, m), c, s)
             bs = dr.zeros(mi.BSDFSample3f)
             bs.wo = dr.select(glossy, wo_g, wo_d)
             bs.eta = 1.0
             bs.sampled_component = dr.select(glossy, mi.UInt32(1), mi.UInt32(0))
             bs.sampled_type = dr.select(glossy, mi.UInt32(+mi.BSDFFlags.GlossyReflection),
                                         mi.UInt32(+mi.BSDFFlags.DiffuseReflection))
-            val, pdf = self._eval_pdf(ctx, si, bs.wo, active)
+            val, pdf = self._eval_pdf(ctx, si, bs.wo, active, st)
             bs.pdf = pdf
             ok = active & (pdf > 0) & (mi.Frame3f.cos_theta(si.wi) > 0)
             return bs, dr.select(ok, val / dr.maximum(pdf, 1e-20), 0.0)
@@ -657,12 +666,22 @@ def subject_polygons(scene: Scene, rig, subject: str, target_view: int = 0) -> l
     """World polygons ((n, 3) each) whose image is the render region of a subject.
     Holder subjects, ``scene.region_shape``: 'holder' = the square of half side
     scene.region_half on the frame's top face (samples, frame, targets); 'samples_and_targets' =
-    the aperture plus each target ellipse grown by scene.region_target_margin (what the
-    pipeline reads; the frame between them stays black). Target views: the board outline."""
+    what the pipeline reads, each target ellipse grown by scene.region_target_margin plus, for
+    the samples, the square extracted from each (``extract_square``; the whole aperture when
+    scene.extract is None) and, for the ColorChecker and the Spectralon, the aperture; the rest
+    stays black. Target views: the board outline."""
     if subject != "target":
         if scene.region_shape == "holder":
             return [square_polygon(scene.region_half, scene.frame.lip)]
-        polys = [square_polygon(rig.geometry.holder.aperture / 2, 0.0)]
+        if subject == "samples" and scene.extract is not None:
+            polys = []
+            for s in scene.samples:  # the box from the extract's lowest to highest point
+                (cx, cy), side = extract_square(rig, scene, s)
+                rs, cs = extract_window(rig, scene, s)
+                h = s.maps["height"][rs, cs]
+                polys += box_polygons(side / 2, float(h.min()), float(h.max()), (cx, cy))
+        else:
+            polys = [square_polygon(rig.geometry.holder.aperture / 2, 0.0)]
         sa, sb = (a + scene.region_target_margin for a in scene.frame.target_semi_axes)
         th = np.linspace(0, 2 * np.pi, 48, endpoint=False)
         for i, c in enumerate(frame_targets(scene)):
@@ -848,7 +867,8 @@ def led_irradiance(scene: Scene, rig, q, points, normals=None) -> np.ndarray:
 
 def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None = None,
                      supersample: int = 1) -> np.ndarray:
-    """(n, n, 3) true reflectance of every texel of ``scene.samples[sample]`` at configuration q:
+    """(k, k, 3) true reflectance of every extracted texel (``twin.scene.extract_window``; the whole
+    n x n grid without an extract) of ``scene.samples[sample]`` at configuration q:
     f(w_view, w_light) cos(theta_light) of the same BSDF object Mitsuba renders, evaluated at the
     texel's point on the heightfield (a vertical ray through the texel) in its shading frame,
     with the directions to the true camera centre and LED position. ``supersample`` k averages
@@ -871,12 +891,13 @@ def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None 
     centre, side = slot_placement(rig, s.slot)
     n, k = s.resolution, supersample
     d = side / n
+    rs, cs = extract_window(rig, scene, s)
     Cc, _ = instrument_pose(rig, scene, q, "camera")
     Cl, _ = instrument_pose(rig, scene, q, "light")
     g = (np.arange(n) + 0.5) * d - side / 2
     off = ((np.arange(k) + 0.5) / k - 0.5) * d
     ox, oy = (a.ravel() for a in np.meshgrid(off, off))
-    x, y = np.meshgrid(centre[0] + g, centre[1] + g)
+    x, y = np.meshgrid(centre[0] + g[cs], centre[1] + g[rs])
     X = (x.ravel()[None, :] + ox[:, None]).ravel()  # (k k, n n): one launch for every ray
     Y = (y.ravel()[None, :] + oy[:, None]).ravel()
     o = mi.Point3f(mi.Float(X + 1e-7), mi.Float(Y + 1e-7), mi.Float(np.full(X.size, 0.05)))
@@ -885,15 +906,16 @@ def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None 
     wo = si.to_local(dr.normalize(mi.Point3f(*map(float, Cl)) - si.p))
     ok = si.is_valid() & (si.shape == b.meshes[s.name])
     val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, wo, ok)
-    f = np.stack([np.array(val[c], np.float64) for c in range(3)], -1).reshape(k * k, n * n, 3).mean(0)
-    return f.astype(np.float32).reshape(n, n, 3)
+    f = np.stack([np.array(val[c], np.float64) for c in range(3)], -1).reshape(k * k, x.size, 3).mean(0)
+    return f.astype(np.float32).reshape(*x.shape, 3)
 
 
 def true_heightfield(scene: Scene, rig, sample: int = 0) -> np.ndarray:
-    """(n, n) true heights of a sample's texels in units of the texel spacing (thesis 3.2 step 6),
-    on its texel grid (rows along +y, columns along +x)."""
+    """True heights of a sample's extracted texels (``extract_window``; (n, n) without an
+    extract) in units of the texel spacing (thesis 3.2 step 6), rows along +y, columns along +x."""
     s = scene.samples[sample]
-    return (s.maps["height"] / (slot_placement(rig, s.slot)[1] / s.resolution)).astype(np.float32)
+    h = s.maps["height"][extract_window(rig, scene, s)]
+    return (h / (slot_placement(rig, s.slot)[1] / s.resolution)).astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------

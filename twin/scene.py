@@ -233,6 +233,7 @@ class Scene:
     region_margin_px: float  # px at the rendered scale, added around the projected region
     region_shape: str  # 'holder' (the square) or 'samples_and_targets' (aperture + target ellipses)
     region_target_margin: float  # m, aluminium kept around each target ellipse ('samples_and_targets')
+    extract: float | None  # m, side of the square the pipeline extracts from each sample (None: whole slot)
     led: LedSpec
     ceiling: CeilingSpec
     stray_radiance: float  # W m^-2 sr^-1, uniform stray light from the room (0: none)
@@ -375,7 +376,7 @@ def _rotvec(v) -> np.ndarray:
 
 def _parse(data, source: str, base: Path) -> dict:
     top = _Reader(data, "", source)
-    top.check_keys({"name", "seed", "samples", "frame", "region", "led", "ceiling", "stray", "optics",
+    top.check_keys({"name", "seed", "samples", "extract_mm", "frame", "region", "led", "ceiling", "stray", "optics",
                     "mechanics", "colorchecker", "spectralon", "target", "render"})
     seed = top.int("seed", lo=0, hi=2**32 - 1)
     sl = top.data.get("samples", [])
@@ -472,7 +473,9 @@ def _parse(data, source: str, base: Path) -> dict:
                         d_range)
     rd = top.sub("render", {})
     rd.check_keys({"max_depth"})
+    extract = None if top.get("extract_mm", None) is None else top.num("extract_mm", MM, positive=True)
     return dict(name=top.str("name", default=Path(source).stem), seed=seed, samples=samples, frame=frame,
+                extract=extract,
                 region_half=region_half, region_margin_px=reg.num("margin_px", default=2.0, nonneg=True),
                 region_shape=reg.str("shape", default="holder", choices=("holder", "samples_and_targets")),
                 region_target_margin=reg.num("target_margin_mm", MM, default=3.0, nonneg=True), led=led,
@@ -519,6 +522,30 @@ def slot_placement(rig, slot: int):
     """(centre (x, y), side) in metres of a sample slot: quadrants of the holder aperture."""
     a = rig.geometry.holder.aperture
     return np.array([(-1 if slot % 2 == 0 else 1) * a / 4, (-1 if slot < 2 else 1) * a / 4]), a / 2
+
+
+def extract_window(rig, scene: Scene, sample: Sample) -> tuple:
+    """(row slice, column slice) on a sample's n x n texel grid of the square the pipeline
+    extracts from it (thesis, appendix B: a 4 x 4 cm region of each of four samples): centred in the slot, of
+    side scene.extract rounded to whole texels of n's parity (so it stays centred); the whole
+    grid when scene.extract is None. The truth, the pipeline's sample windows and the region
+    render all cover this square."""
+    n = sample.resolution
+    if scene.extract is None:
+        return slice(0, n), slice(0, n)
+    side = slot_placement(rig, sample.slot)[1]
+    if scene.extract > side * (1 + 1e-9):
+        raise SceneError(f"{scene.source}: extract_mm: {scene.extract / MM:g} mm is larger than the "
+                         f"{side / MM:g} mm sample slot")
+    o = min(int(round((n - scene.extract / (side / n)) / 2)), (n - 1) // 2)
+    return slice(o, n - o), slice(o, n - o)
+
+
+def extract_square(rig, scene: Scene, sample: Sample) -> tuple:
+    """(centre (x, y), side) in metres of the extracted square (``extract_window``'s texels)."""
+    centre, side = slot_placement(rig, sample.slot)
+    rs, _ = extract_window(rig, scene, sample)
+    return centre, (rs.stop - rs.start) * side / sample.resolution
 
 
 def texel_centres(rig, sample: Sample) -> np.ndarray:
