@@ -177,6 +177,21 @@ def test_region_render_equals_full_frame(scene, rig, jit_variant):
     assert not reg[~mask].any() and full[~mask].any()
 
 
+def test_region_equals_full_frame_at_eighth_scale(scene, rig, jit_variant):
+    """At 1/8 the full frame (786k pixels) needs launches of 2^18 pixels; before launches were
+    capped there, a 2^19-pixel launch summed samples in another order and a quarter of the
+    region's pixels differed by float rounding (module _JIT_CHUNKS)."""
+    from twin.optics import region_mask
+
+    kw = dict(scale=1 / 8, spp=4, seed=2, variant=jit_variant, lens=False)  # >= 3 samples to sum
+    reg = R.render_radiance(scene, rig, Q, region=True, **kw)
+    full = R.render_radiance(scene, rig, Q, region=False, **kw)
+    cam = camera_model(rig, scene, 1 / 8)
+    C, Rm = camera_pose(rig, scene, Q)
+    mask = region_mask(cam, C, Rm, R.subject_polygons(scene, rig, "samples"), scene.region_margin_px)
+    assert mask.sum() > 50000 and np.array_equal(reg[mask], full[mask])
+
+
 def test_same_seed_same_image(scene, rig, variant):
     kw = dict(scale=1 / 64, spp=2, variant=variant)
     a = R.render_radiance(scene, rig, Q, seed=5, **kw)

@@ -49,8 +49,11 @@ LIGHTINGS = ("led", "ceiling", "dark")
 _LLVM_CANDIDATES = ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1",
                     "/usr/lib/llvm-19/lib/libLLVM.so")
 _MIN_LLVM = 16  # LLVM 15 aborts on fminimum (RIG_FACTS); 16+ is known to work
-# pixels per launch (film 256 wide): one compiled kernel per size, few launches per image
-_JIT_CHUNKS = tuple(2 ** k for k in range(20, 11, -1))
+# pixels per launch (film 256 wide): one compiled kernel per size, few launches per image. At
+# most 2^18: a 2^19-pixel film accumulates its samples in another order (measured, llvm_ad_rgb,
+# any spp: 1 in 4 pixels then differs from a smaller launch's by float rounding), so a region
+# would no longer equal the full frame bit for bit
+_JIT_CHUNKS = tuple(2 ** k for k in range(18, 11, -1))
 _SCALAR_CHUNK = 1024  # film 32 x 32 in scalar mode
 
 
