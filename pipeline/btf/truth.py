@@ -1,8 +1,8 @@
 """The twin's true ABRDFs on a crop of texels for arbitrary (light, view) pairs.
 
-``twin.render.true_reflectance`` evaluates one joint vector on a whole sample (65,536 texels,
-about 0.36 s a call on this machine), with the directions towards the instruments' true
-positions (finite distance, mechanical offsets). The models here need thousands of pairs on a
+``twin.render.true_reflectance`` evaluates one joint vector on a sample's extract (41,616
+texels; 65,536 for a whole slot, about 0.36 s a call on this machine), with the directions
+towards the instruments' true positions (finite distance, mechanical offsets). The models here need thousands of pairs on a
 few thousand texels, with the exact directions the model is given: ``truth_abrdf`` evaluates
 the same Mitsuba BSDF object (same scene build, same shading frames at the texel's point on
 the heightfield) for **distant** light and view directions, all pairs of a chunk in one
