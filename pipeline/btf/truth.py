@@ -4,10 +4,9 @@
 texels; 65,536 for a whole slot, about 0.36 s a call on this machine), with the directions
 towards the instruments' true positions (finite distance, mechanical offsets). The models here
 need thousands of pairs on a few thousand texels, with the exact directions the model is given:
-``truth_abrdf`` evaluates
-the same Mitsuba BSDF object (same scene build, same shading frames at the texel's point on
-the heightfield) for **distant** light and view directions, all pairs of a chunk in one
-vectorised call. Local reflection only, as ``true_reflectance``: f(w_view, w_light) cos(theta_l),
+``truth_abrdf`` evaluates the same Mitsuba BSDF object (same scene build, same shading frames
+at the texel's point on the heightfield) for **distant** light and view directions, all pairs
+of a chunk in one vectorised call. Local reflection only, as ``true_reflectance``: f(w_view, w_light) cos(theta_l),
 no heightfield shadowing, masking or interreflection.
 """
 from __future__ import annotations
