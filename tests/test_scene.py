@@ -109,6 +109,8 @@ BAD = [
     ({"region": {"half_size_mm": 20}}, "region.half_size_mm"),
     ({"target": {"pattern": [4]}}, "target.pattern"),
     ({"render": {"max_depth": 0}}, "render.max_depth"),
+    ({"extract_mm": -5}, "extract_mm"),
+    ({"extract_mm": "centre"}, "extract_mm"),
     ({"lights": {}}, "lights"),
 ]
 
@@ -121,6 +123,26 @@ def test_bad_scene_names_file_and_field(tmp_path, over, field):
         load_scene(p)
     msg = str(e.value)
     assert msg.startswith("bad_scene.yaml: ") and f" {field}:" in msg, msg
+
+
+def test_extract_window(tmp_path, rig):
+    """The extract is centred, whole-texel and of the grid's parity; one wider than the 50 mm
+    slot is refused naming the field; null keeps the whole grid."""
+    from twin.scene import extract_window
+
+    for mm, n, want in ((40, 256, 204), (40, 16, 12), (49.9, 256, 256), (10, 255, 51)):
+        p = tmp_path / "e.yaml"
+        p.write_text(yaml.safe_dump(small(extract_mm=mm, samples=[{"kind": "cotton", "slot": 0, "resolution": n}])))
+        sc = load_scene(p)
+        rs, cs = extract_window(rig, sc, sc.samples[0])
+        assert rs == cs and rs.stop - rs.start == want and rs.start == n - rs.stop
+    p.write_text(yaml.safe_dump(small(extract_mm=60, samples=[{"kind": "cotton", "slot": 0, "resolution": 16}])))
+    sc = load_scene(p)
+    with pytest.raises(SceneError, match="extract_mm: 60 mm is larger than the 50 mm sample slot"):
+        extract_window(rig, sc, sc.samples[0])
+    p.write_text(yaml.safe_dump(small(extract_mm=None, samples=[{"kind": "cotton", "slot": 0, "resolution": 16}])))
+    sc = load_scene(p)
+    assert sc.extract is None and extract_window(rig, sc, sc.samples[0]) == (slice(0, 16), slice(0, 16))
 
 
 def test_unreadable_and_invalid_yaml(tmp_path):
