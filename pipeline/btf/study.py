@@ -331,8 +331,8 @@ def material_variants(n_per_kind: int = 3, seed: int = 0):
     rng = np.random.default_rng([seed, 13])
     out = []
 
-    def col():
-        return [float(x) for x in np.round(rng.uniform(0.05, 0.7, 3), 3)]
+    def col():  # covers every generator default colour (cotton's blue channel is 0.74)
+        return [float(x) for x in np.round(rng.uniform(0.05, 0.8, 3), 3)]
 
     for i in range(n_per_kind):
         out.append({"kind": "shantung", "params": {"period_mm": float(rng.uniform(1.2, 2.2)), "amplitude_mm": float(rng.uniform(0.08, 0.16)),
