@@ -134,6 +134,8 @@ def main(argv=None):
     ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 1000)")
     ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 2000)")
     ap.add_argument("--variants", type=int, default=6, help="criterion 2 training variants per material kind")
+    ap.add_argument("--unified-loss", choices=("l1", "weighted"), default="weighted",
+                    help="criterion 2 unified loss (l1: the thesis's L1 on log-whitened values)")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -145,7 +147,8 @@ def main(argv=None):
         out["criterion1"] = criterion1(steps=a.steps or q or 10000)
     if a.part in ("2", "all"):
         out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 6 else a.variants,
-                                       steps=a.unified_steps or q or 1000, neural_steps=a.neural_steps or q or 2000)
+                                       steps=a.unified_steps or q or 1000, neural_steps=a.neural_steps or q or 2000,
+                                       unified_loss=a.unified_loss)
     print()
     if "criterion1" in out:
         c = out["criterion1"]
