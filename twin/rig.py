@@ -15,6 +15,7 @@ import numpy as np
 import yaml
 
 from twin.errors import RigTwinError
+from twin.yamlread import YamlReader
 
 JOINT_NAMES = ("camera_rail", "camera_incl", "light_rail", "light_incl")
 ARM_NAMES = ("camera", "light")
@@ -25,75 +26,8 @@ class RigError(RigTwinError):
     """A rig description is missing a field or holds a bad value."""
 
 
-class _Reader:
-    """Walks a YAML mapping, converting units and naming the field in every error."""
-
-    def __init__(self, data, path: str, source: str):
-        self.data, self.path, self.source = data, path, source
-        if not isinstance(data, dict):
-            self.fail("", f"expected a mapping, got {type(data).__name__}")
-
-    def fail(self, key: str, msg: str):
-        name = f"{self.path}.{key}" if self.path and key else (self.path or key)
-        raise RigError(f"{self.source}: {name}: {msg}")
-
-    def sub(self, key: str) -> "_Reader":
-        if key not in self.data:
-            self.fail(key, "missing")
-        return _Reader(self.data[key], f"{self.path}.{key}" if self.path else key, self.source)
-
-    def raw(self, key: str, default=None, required=True):
-        if key not in self.data:
-            if required:
-                self.fail(key, "missing")
-            return default
-        return self.data[key]
-
-    def num(self, key: str, scale: float = 1.0, *, positive=False, nonneg=False, default=None):
-        required = default is None
-        v = self.raw(key, default, required)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(key, f"expected a number, got {v!r}")
-        if not math.isfinite(v):
-            self.fail(key, f"must be finite, got {v!r}")
-        if positive and v <= 0:
-            self.fail(key, f"must be > 0, got {v!r}")
-        if nonneg and v < 0:
-            self.fail(key, f"must be >= 0, got {v!r}")
-        return float(v) * scale
-
-    def nums(self, key: str, n: int | None = None, scale: float = 1.0, *, positive=False):
-        v = self.raw(key)
-        if not isinstance(v, list) or (n is not None and len(v) != n) or not v:
-            self.fail(key, f"expected a list of {n or 'one or more'} numbers, got {v!r}")
-        out = []
-        for i, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                self.fail(f"{key}[{i}]", f"expected a finite number, got {x!r}")
-            if positive and x <= 0:
-                self.fail(f"{key}[{i}]", f"must be > 0, got {x!r}")
-            out.append(float(x) * scale)
-        return tuple(out)
-
-    def int(self, key: str, *, minimum=None, default=None):
-        v = self.raw(key, default, default is None)
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(key, f"expected an integer, got {v!r}")
-        if minimum is not None and v < minimum:
-            self.fail(key, f"must be >= {minimum}, got {v!r}")
-        return v
-
-    def str(self, key: str, default=None):
-        v = self.raw(key, default, default is None)
-        if not isinstance(v, str):
-            self.fail(key, f"expected a string, got {v!r}")
-        return v
-
-    def bool(self, key: str, default=None):
-        v = self.raw(key, default, default is None)
-        if not isinstance(v, bool):
-            self.fail(key, f"expected true or false, got {v!r}")
-        return v
+class _Reader(YamlReader):
+    error = RigError
 
 
 MM, DEG = 1e-3, math.pi / 180.0

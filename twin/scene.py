@@ -24,6 +24,7 @@ import yaml
 
 from scenes.procedural import GENERATORS
 from twin.errors import RigTwinError
+from twin.yamlread import YamlReader
 
 MM, DEG = 1e-3, math.pi / 180.0
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "default.yaml"
@@ -38,81 +39,8 @@ class SceneError(RigTwinError):
     """A scene description is missing a field or holds a bad value."""
 
 
-class _Reader:
-    """Walks one YAML mapping; every error names the source file and the dotted field."""
-
-    def __init__(self, data, path: str, source: str):
-        self.data, self.path, self.source = data, path, source
-        if not isinstance(data, dict):
-            self.fail("", f"expected a mapping, got {type(data).__name__}")
-
-    def name(self, key):
-        return f"{self.path}.{key}" if self.path and key else (self.path or key)
-
-    def fail(self, key, msg):
-        raise SceneError(f"{self.source}: {self.name(key)}: {msg}")
-
-    def check_keys(self, allowed):
-        extra = sorted(set(self.data) - set(allowed))
-        if extra:
-            self.fail(extra[0], f"unknown field (expected one of {', '.join(sorted(allowed))})")
-
-    def sub(self, key, default=None):
-        if key not in self.data:
-            if default is None:
-                self.fail(key, "missing")
-            return _Reader(default, self.name(key), self.source)
-        return _Reader(self.data[key], self.name(key), self.source)
-
-    def get(self, key, default):
-        return self.data.get(key, default)
-
-    def num(self, key, scale=1.0, *, default=None, positive=False, nonneg=False, lo=None, hi=None):
-        v = self.data.get(key, default)
-        if v is None:
-            self.fail(key, "missing")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            self.fail(key, f"expected a finite number, got {v!r}")
-        if positive and v <= 0:
-            self.fail(key, f"must be > 0, got {v!r}")
-        if nonneg and v < 0:
-            self.fail(key, f"must be >= 0, got {v!r}")
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            self.fail(key, f"must lie within [{lo}, {hi}], got {v!r}")
-        return float(v) * scale
-
-    def nums(self, key, n, scale=1.0, *, default=None, lo=None, hi=None):
-        v = self.data.get(key, default)
-        if not isinstance(v, (list, tuple)) or len(v) != n:
-            self.fail(key, f"expected a list of {n} numbers, got {v!r}")
-        for i, x in enumerate(v):
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                self.fail(f"{key}[{i}]", f"expected a finite number, got {x!r}")
-            if (lo is not None and x < lo) or (hi is not None and x > hi):
-                self.fail(f"{key}[{i}]", f"must lie within [{lo}, {hi}], got {x!r}")
-        return tuple(float(x) * scale for x in v)
-
-    def int(self, key, *, default=None, lo=None, hi=None):
-        v = self.data.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.fail(key, f"expected an integer, got {v!r}")
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            self.fail(key, f"must lie within [{lo}, {hi}], got {v!r}")
-        return v
-
-    def str(self, key, *, default=None, choices=None):
-        v = self.data.get(key, default)
-        if not isinstance(v, str):
-            self.fail(key, f"expected a string, got {v!r}")
-        if choices is not None and v not in choices:
-            self.fail(key, f"expected one of {', '.join(choices)}, got {v!r}")
-        return v
-
-    def bool(self, key, *, default=None):
-        v = self.data.get(key, default)
-        if not isinstance(v, bool):
-            self.fail(key, f"expected true or false, got {v!r}")
-        return v
+class _Reader(YamlReader):
+    error = SceneError
 
 
 # ---------------------------------------------------------------------------------------------
