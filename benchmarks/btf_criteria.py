@@ -17,7 +17,9 @@ thread; same arguments, same numbers).
 The defaults are the runs reported for issue 6. Part 1: 10000 steps, 578 s CPU of training,
 18 min wall on a loaded 2-core machine, neural / PCA(8) 0.46 (6000 steps: 408 s CPU, 0.69).
 Part 2: 24 training variants, unified 1000 steps, per-material 2000 steps, about 17 min wall
-there. --quick runs 300 steps to check the script.
+there. Longer runs (2026-12-14, README table): --unified-steps 8000 (13 min of unified training)
+with --variants 6 or 12 and --unified-loss weighted or l1. --quick runs 300 steps to check the
+script.
 """
 from __future__ import annotations
 
