@@ -83,25 +83,25 @@ def load_thresholds(path) -> dict:
     return out
 
 
-def lookup(summary: dict, name: str):
-    """A figure of summary.json by dotted path ('evaluate.reproj_rms_px') or bare key, searched
-    in the stages' figures in order (evaluate, fit, plan, process, run, simulate)."""
-    node = summary
-    parts = name.split(".")
+def _walk(node, parts):
+    """The value at a dotted path's parts (list indices as integers); KeyError when absent."""
     try:
         for p in parts:
             node = node[int(p)] if isinstance(node, list) else node[p]
         return node
     except (KeyError, IndexError, ValueError, TypeError):
-        pass
-    for stage in ("evaluate", "fit", "plan", "process", "run", "simulate"):
-        figs = summary.get("stages", {}).get(stage, {}).get("figures", {})
-        node = figs
+        raise KeyError(".".join(parts)) from None
+
+
+def lookup(summary: dict, name: str):
+    """A figure of summary.json by dotted path ('evaluate.reproj_rms_px') or bare key, searched
+    in the stages' figures in order (evaluate, fit, plan, process, run, simulate)."""
+    parts = name.split(".")
+    for node in [summary] + [summary.get("stages", {}).get(stage, {}).get("figures", {})
+                             for stage in ("evaluate", "fit", "plan", "process", "run", "simulate")]:
         try:
-            for p in parts:
-                node = node[int(p)] if isinstance(node, list) else node[p]
-            return node
-        except (KeyError, IndexError, ValueError, TypeError):
+            return _walk(node, parts)
+        except KeyError:
             continue
     raise KeyError(name)
 
