@@ -88,7 +88,7 @@ def heldout_materials(crop=24):
 
 
 def criterion2(n_per_kind=6, crop=24, steps=1000, unified_loss="weighted", neural_steps=2000, neural_loss="weighted",
-               seed=0, log=print):
+               materials_per_step=1, seed=0, log=print):
     import yaml
 
     from pipeline.btf import dataset as D
@@ -107,10 +107,10 @@ def criterion2(n_per_kind=6, crop=24, steps=1000, unified_loss="weighted", neura
                           name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
     held = heldout_materials(crop)
     N.set_determinism(seed)
-    net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss))
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step))
     info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
     res = {"n_train_materials": len(train), "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
-           "unified_loss": unified_loss, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
+           "unified_loss": unified_loss, "materials_per_step": materials_per_step, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "materials": {}}
     for m in held:
         curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed)
@@ -136,8 +136,9 @@ def main(argv=None):
     ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 1000)")
     ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 2000)")
     ap.add_argument("--variants", type=int, default=6, help="criterion 2 training variants per material kind")
-    ap.add_argument("--unified-loss", choices=("l1", "weighted"), default="weighted",
+    ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted"), default="weighted",
                     help="criterion 2 unified loss (l1: the thesis's L1 on log-whitened values)")
+    ap.add_argument("--materials-per-step", type=int, default=1, help="criterion 2: materials in each unified step")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -150,7 +151,7 @@ def main(argv=None):
     if a.part in ("2", "all"):
         out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 6 else a.variants,
                                        steps=a.unified_steps or q or 1000, neural_steps=a.neural_steps or q or 2000,
-                                       unified_loss=a.unified_loss)
+                                       unified_loss=a.unified_loss, materials_per_step=a.materials_per_step)
     print()
     if "criterion1" in out:
         c = out["criterion1"]
@@ -167,7 +168,7 @@ def main(argv=None):
     if "criterion2" in out:
         c = out["criterion2"]
         print(f"criterion 2: unified(32) on {c['n_train_materials']} twin variants, {c['unified_steps']} steps (loss "
-              f"{c['unified_loss']}), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
+              f"{c['unified_loss']}, {c['materials_per_step']} materials per step), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
         print(f"  {'held-out':12s}{'unified':>9s}{'@20%':>9s}{'neural8':>9s}{'pca8':>9s}{'ratio':>8s}{'20/100':>8s}")
         for n, v in c["materials"].items():
             print(f"  {n:12s}{v['unified32']:9.4f}{v['unified32_at_20pct']:9.4f}{v['neural8']:9.4f}{v['pca8']:9.4f}"

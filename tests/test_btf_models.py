@@ -194,3 +194,38 @@ def test_linear_pca_baseline_exact_on_low_rank(rng):
     # rank-8 PCA of the values is exact to float32 rounding (values up to ~0.3: 1e-6 is 100 ulp)
     assert m["baselines"]["linear_pca8"]["rms"] < 1e-6
     assert "rms_heldout_angles" in m["baselines"]["linear_pca8"]
+
+
+def test_unified_materials_per_step_splits_the_batch(rng):
+    """materials_per_step: each step takes its texels from that many distinct materials, the
+    batch split as evenly as it goes (8 over 3: 3, 3, 2)."""
+    mats = [_tiny(np.random.default_rng(s)) for s in (1, 2, 3)]
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=4, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32,
+                                       materials_per_step=3, loss="l2"))
+    calls, inner = [], net._step_loss
+
+    def spy(lg, dirs, n_texels, r):
+        calls.append((next(i for i, m in enumerate(mats) if np.allclose(np.exp(lg) - net.eps, m.values, atol=1e-5)), n_texels))
+        return inner(lg, dirs, n_texels, r)
+
+    net._step_loss = spy
+    info = net.fit(mats, seed=0)
+    assert len(calls) == 4 * 3 and np.isfinite(info["loss"])
+    for s in range(4):
+        step = calls[3 * s:3 * s + 3]
+        assert sorted(k for k, _ in step) == [0, 1, 2]
+        assert [n for _, n in step] == [3, 3, 2]
+
+
+def test_unified_l2_loss_seeded_and_unknown_loss_named(rng):
+    data = [_tiny(np.random.default_rng(s)) for s in (1, 2)]
+    losses = []
+    for _ in range(2):
+        N.set_determinism(0)
+        net = U.UnifiedBTF(U.UnifiedConfig(steps=20, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32,
+                                           loss="l2", materials_per_step=2))
+        losses.append(net.fit(data, seed=0)["loss"])
+    assert losses[0] == losses[1] and np.isfinite(losses[0])
+    with pytest.raises(Exception, match="unknown unified loss 'huber'.*l1, l2 or weighted"):
+        U.UnifiedBTF(U.UnifiedConfig(steps=2, loss="huber")).fit(data)

@@ -44,7 +44,10 @@ class UnifiedConfig:
     """encoder hidden layer after the PReLU (thesis: 128)"""
     steps: int = 3000
     batch: int = 64
-    """texels per step, all from one material (thesis: 10)"""
+    """texels per step (thesis: 10, all from one material)"""
+    materials_per_step: int = 1
+    """materials each step draws its ``batch`` texels from (each with its own random input
+    angles; the loss is their mean). 1: one material per step, as the thesis"""
     loss_angles: int = 256
     """configurations in each step's loss (0: all)"""
     min_fraction: float = 0.2
@@ -53,7 +56,8 @@ class UnifiedConfig:
     """Adam, cosine decay (thesis: SGD lr 0.2)"""
     permute_rgb: bool = True
     loss: str = "l1"
-    """l1: L1 on the log-whitened values (thesis); weighted: that L1 with first-order
+    """l1: L1 on the log-whitened values (thesis); l2: L2 on them (chapter 4's loss; it does
+    not discount the few large errors that dominate an RMS); weighted: the L1 with first-order
     reflectance weights (x + eps) s normalised to mean 1, plus ``blend`` times the plain L1
     (the RMS is reported in reflectance units, dominated by the highlights the plain log-domain
     L1 discounts)"""
@@ -106,8 +110,8 @@ class UnifiedBTF:
         c = self.config
         if not materials:
             raise RigTwinError("unified model: no training materials")
-        if c.loss not in ("l1", "weighted"):
-            raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1 or weighted)")
+        if c.loss not in ("l1", "l2", "weighted"):
+            raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1, l2 or weighted)")
         rng = np.random.default_rng([seed, 5])
         logs = [np.log(np.maximum(m.values, 0) + self.eps).astype(np.float32) for m in materials]
         dirs = [torch.from_numpy(stereo_pairs(m.light, m.view)) for m in materials]
@@ -121,30 +125,11 @@ class UnifiedBTF:
             bar = tqdm(total=c.steps, desc="unified fit", unit="step", leave=False)
         t0, c0 = time.perf_counter(), time.process_time()
         smooth = None
+        n_mat = max(1, min(c.materials_per_step, len(materials)))
+        per = [c.batch // n_mat + (1 if i < c.batch % n_mat else 0) for i in range(n_mat)]
         for step in range(c.steps):
-            k = int(rng.integers(len(materials)))
-            lg = logs[k]
-            P, T, _ = lg.shape
-            b = rng.choice(T, size=min(c.batch, T), replace=False)
-            frac = rng.uniform(c.min_fraction, 1.0)
-            n_in = max(1, int(round(frac * P)))
-            inp = np.sort(rng.choice(P, n_in, replace=False))
-            out = np.arange(P) if not c.loss_angles or c.loss_angles >= P else np.sort(rng.choice(P, c.loss_angles, replace=False))
-            x = lg[:, b]  # (P, B, 3)  (only B texels copied)
-            if c.permute_rgb:
-                x = x[..., list(PERMUTATIONS[int(rng.integers(6))])]
-            mu, sd = whiten_subset(x, inp)
-            xin = torch.from_numpy(np.ascontiguousarray(np.transpose((x[inp] - mu[:, None]) / sd[:, None], (1, 0, 2))))
-            tgt = torch.from_numpy(np.ascontiguousarray(np.transpose((x[out] - mu[:, None]) / sd[:, None], (1, 0, 2))))
-            z = self.encoder(dirs[k][inp], xin)
-            d = dirs[k][out]
-            pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
-            if c.loss == "weighted":
-                w = torch.from_numpy(np.ascontiguousarray(np.transpose(np.exp(x[out]) * sd[None, :, None], (1, 0, 2))))
-                w = w / torch.mean(w)
-                loss = torch.mean((c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
-            else:
-                loss = torch.mean(torch.abs(pred - tgt))
+            ks = rng.choice(len(materials), size=n_mat, replace=False) if n_mat > 1 else [int(rng.integers(len(materials)))]
+            loss = sum(self._step_loss(logs[k], dirs[k], nb, rng) * nb for k, nb in zip(ks, per)) / sum(per)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -161,6 +146,34 @@ class UnifiedBTF:
             bar.close()
         return {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
                 "steps": c.steps}
+
+    def _step_loss(self, lg, dirs, n_texels, rng):
+        """One material's share of a step: ``n_texels`` random texels of its log values lg
+        (P, T, 3), a random 20-100 % of its angles in, the loss on ``loss_angles`` of them."""
+        torch = _torch()
+        c = self.config
+        P, T, _ = lg.shape
+        b = rng.choice(T, size=min(n_texels, T), replace=False)
+        frac = rng.uniform(c.min_fraction, 1.0)
+        n_in = max(1, int(round(frac * P)))
+        inp = np.sort(rng.choice(P, n_in, replace=False))
+        out = np.arange(P) if not c.loss_angles or c.loss_angles >= P else np.sort(rng.choice(P, c.loss_angles, replace=False))
+        x = lg[:, b]  # (P, B, 3)  (only B texels copied)
+        if c.permute_rgb:
+            x = x[..., list(PERMUTATIONS[int(rng.integers(6))])]
+        mu, sd = whiten_subset(x, inp)
+        xin = torch.from_numpy(np.ascontiguousarray(np.transpose((x[inp] - mu[:, None]) / sd[:, None], (1, 0, 2))))
+        tgt = torch.from_numpy(np.ascontiguousarray(np.transpose((x[out] - mu[:, None]) / sd[:, None], (1, 0, 2))))
+        z = self.encoder(dirs[inp], xin)
+        d = dirs[out]
+        pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
+        if c.loss == "l1":
+            return torch.mean(torch.abs(pred - tgt))
+        if c.loss == "l2":
+            return torch.mean((pred - tgt) ** 2)
+        w = torch.from_numpy(np.ascontiguousarray(np.transpose(np.exp(x[out]) * sd[None, :, None], (1, 0, 2))))
+        w = w / torch.mean(w)
+        return torch.mean((c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
 
     def encode(self, values, light, view, batch: int = 256):
         """Latent maps of reflectance values (n, T, 3) sampled at (light, view) (n pairs, any
