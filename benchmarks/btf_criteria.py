@@ -16,9 +16,10 @@ thread; same arguments, same numbers).
 
 The defaults are the runs reported for issue 6. Part 1: 10000 steps, 578 s CPU of training,
 18 min wall on a loaded 2-core machine, neural / PCA(8) 0.46 (6000 steps: 408 s CPU, 0.69).
-Part 2: 24 training variants, unified 1000 steps, per-material 2000 steps, about 17 min wall
-there. Longer runs (2026-12-14, README table): --unified-steps 8000 (13 min of unified training)
-with --variants 6 or 12 and --unified-loss weighted or l1. --quick runs 300 steps to check the
+Part 2: 48 training variants (12 per kind), unified 12000 steps with L2 and 8 materials per
+step (27 min on one thread), per-material 2000 steps: 40 min wall, max ratio 1.80. Earlier
+README rows: --unified-steps 8000, --variants 6, --materials-per-step 1, --unified-loss l1 or
+weighted. --quick runs 300 steps to check the
 script.
 """
 from __future__ import annotations
@@ -87,8 +88,8 @@ def heldout_materials(crop=24):
     return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
 
 
-def criterion2(n_per_kind=6, crop=24, steps=1000, unified_loss="weighted", neural_steps=2000, neural_loss="weighted",
-               materials_per_step=1, seed=0, log=print):
+def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=2000, neural_loss="weighted",
+               materials_per_step=8, repeats=3, seed=0, save_to=None, log=print):
     import yaml
 
     from pipeline.btf import dataset as D
@@ -109,16 +110,22 @@ def criterion2(n_per_kind=6, crop=24, steps=1000, unified_loss="weighted", neura
     N.set_determinism(seed)
     net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step))
     info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
-    res = {"n_train_materials": len(train), "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
+    if save_to is not None:
+        from pipeline.btf.fit import save_unified
+
+        Path(save_to).parent.mkdir(parents=True, exist_ok=True)
+        save_unified(net, save_to)
+    res = {"n_train_materials": len(train), "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
            "unified_loss": unified_loss, "materials_per_step": materials_per_step, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "materials": {}}
     for m in held:
-        curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed)
+        curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed, repeats=repeats)
         r_per, r_pca, t_per = per_material(m, neural_steps, neural_loss, seed)
         at = {r["fraction"]: r["rms"] for r in curve}
         res["materials"][m.name] = {"unified32": at[1.0], "unified32_at_20pct": at[0.2], "neural8": r_per, "pca8": r_pca,
                                     "ratio": at[1.0] / r_per, "ratio_20_to_100": at[0.2] / at[1.0],
-                                    "neural8_train_time_s": t_per, "curve": curve}
+                                    "neural8_train_time_s": t_per, "curve": curve,
+                                    "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats)}
         if log:
             log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}")
     ratios = [v["ratio"] for v in res["materials"].values()]
@@ -133,12 +140,12 @@ def main(argv=None):
     ap.add_argument("--part", choices=("1", "2", "all"), default="all")
     ap.add_argument("--quick", action="store_true", help="a few hundred steps (checks the script, not the criteria)")
     ap.add_argument("--steps", type=int, help="criterion 1 neural steps (default 10000)")
-    ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 1000)")
+    ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 12000)")
     ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 2000)")
-    ap.add_argument("--variants", type=int, default=6, help="criterion 2 training variants per material kind")
-    ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted"), default="weighted",
+    ap.add_argument("--variants", type=int, default=12, help="criterion 2 training variants per material kind")
+    ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted"), default="l2",
                     help="criterion 2 unified loss (l1: the thesis's L1 on log-whitened values)")
-    ap.add_argument("--materials-per-step", type=int, default=1, help="criterion 2: materials in each unified step")
+    ap.add_argument("--materials-per-step", type=int, default=8, help="criterion 2: materials in each unified step")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -149,9 +156,10 @@ def main(argv=None):
     if a.part in ("1", "all"):
         out["criterion1"] = criterion1(steps=a.steps or q or 10000)
     if a.part in ("2", "all"):
-        out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 6 else a.variants,
-                                       steps=a.unified_steps or q or 1000, neural_steps=a.neural_steps or q or 2000,
-                                       unified_loss=a.unified_loss, materials_per_step=a.materials_per_step)
+        out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 12 else a.variants,
+                                       steps=a.unified_steps or q or 12000, neural_steps=a.neural_steps or q or 2000,
+                                       unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
+                                       save_to=Path(a.out) / "unified.pt" if a.out else None)
     print()
     if "criterion1" in out:
         c = out["criterion1"]

@@ -229,3 +229,18 @@ def test_unified_l2_loss_seeded_and_unknown_loss_named(rng):
     assert losses[0] == losses[1] and np.isfinite(losses[0])
     with pytest.raises(Exception, match="unknown unified loss 'huber'.*l1, l2 or weighted"):
         U.UnifiedBTF(U.UnifiedConfig(steps=2, loss="huber")).fit(data)
+
+
+def test_unified_subset_error_sources(rng):
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=20, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32))
+    net.fit([data], seed=0)
+    # all angles: every variant is the full encoding (float32 sums in another order: 1e-5)
+    full = U.subset_error_sources(net, data, fraction=1.0, repeats=1)
+    for k in ("subset", "subset_features_full_whitening", "full_features_subset_whitening"):
+        assert full[k] == pytest.approx(full["full"], rel=1e-5)
+    part = U.subset_error_sources(net, data, fraction=0.2, repeats=2)
+    # a fifth of 60 angles changes the whitening: the variants differ from the full figure
+    assert part["full_features_subset_whitening"] != pytest.approx(part["full"], rel=1e-3)
+    assert all(np.isfinite(v) for v in part.values())

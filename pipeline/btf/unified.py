@@ -4,9 +4,15 @@ Encoder: an angular MLP (4 hidden layers of 128 ReLU units) maps each configurat
 stereographic (light, view) to 3 m weights; the ABRDF's RGB values multiply them and the mean
 over the configurations gives a 3 x m feature matrix for any number and order of angles; then
 PReLU (+ bias), one hidden layer of 128 ReLU units and a linear layer to the latent (32). The
-decoder is chapter 4's (4 x 106 ReLU). L1 loss on the log-whitened values; RGB channels
-permuted at random every step; the encoder sees a random 20-100 % of the angles, the loss
-covers all of them (here: a random ``loss_angles`` subset of all of them per step, for CPU).
+decoder is chapter 4's (4 x 106 ReLU). L1 loss on the log-whitened values (thesis; here L2 by
+default, ``UnifiedConfig.loss``); RGB channels permuted at random every step; the encoder sees
+a random 20-100 % of the angles, the loss covers all of them (here: a random ``loss_angles``
+subset of all of them per step, for CPU).
+
+A step may draw its texels from several materials (``materials_per_step``), each with its own
+input angles, permutation and whitening; the thesis's one material per step gives a gradient so
+noisy on a CPU budget that the loss stalls (twin variants, 1000 steps: L1 0.338 with one
+material per step against 0.187 with 8; benchmarks/btf_criteria.py and README for criterion 2).
 
 Whitening here uses the statistics of the angles the encoder is given (a deployed encoder has
 no others), so a texel's maps are (latent, mean, std) from its input subset.
@@ -45,19 +51,24 @@ class UnifiedConfig:
     steps: int = 3000
     batch: int = 64
     """texels per step (thesis: 10, all from one material)"""
-    materials_per_step: int = 1
+    materials_per_step: int = 8
     """materials each step draws its ``batch`` texels from (each with its own random input
     angles; the loss is their mean). 1: one material per step, as the thesis"""
     loss_angles: int = 256
     """configurations in each step's loss (0: all)"""
     min_fraction: float = 0.2
     """smallest fraction of the angles the encoder sees in training (thesis: 20 %)"""
+    fraction_law: str = "uniform"
+    """how each step's fraction is drawn between ``min_fraction`` and 1: uniform (thesis) or
+    loguniform (as many steps between 20 and 45 % as between 45 and 100 %)"""
     lr: float = 2e-3
     """Adam, cosine decay (thesis: SGD lr 0.2)"""
     permute_rgb: bool = True
-    loss: str = "l1"
-    """l1: L1 on the log-whitened values (thesis); l2: L2 on them (chapter 4's loss; it does
-    not discount the few large errors that dominate an RMS); weighted: the L1 with first-order
+    loss: str = "l2"
+    """l2: L2 on the log-whitened values (chapter 4's loss; default: unlike the L1 it does not
+    discount the few large errors that dominate an RMS: 24 twin variants, 4000 steps, held-out
+    corduroy 0.0108 against 0.0158, leather 0.0237 against 0.0342); l1: L1 on them (thesis
+    chapter 5, for hue and contrast); weighted: the L1 with first-order
     reflectance weights (x + eps) s normalised to mean 1, plus ``blend`` times the plain L1
     (the RMS is reported in reflectance units, dominated by the highlights the plain log-domain
     L1 discounts)"""
@@ -112,6 +123,8 @@ class UnifiedBTF:
             raise RigTwinError("unified model: no training materials")
         if c.loss not in ("l1", "l2", "weighted"):
             raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1, l2 or weighted)")
+        if c.fraction_law not in ("uniform", "loguniform"):
+            raise RigTwinError(f"unknown unified fraction_law {c.fraction_law!r} (expected uniform or loguniform)")
         rng = np.random.default_rng([seed, 5])
         logs = [np.log(np.maximum(m.values, 0) + self.eps).astype(np.float32) for m in materials]
         dirs = [torch.from_numpy(stereo_pairs(m.light, m.view)) for m in materials]
@@ -154,7 +167,7 @@ class UnifiedBTF:
         c = self.config
         P, T, _ = lg.shape
         b = rng.choice(T, size=min(n_texels, T), replace=False)
-        frac = rng.uniform(c.min_fraction, 1.0)
+        frac = rng.uniform(c.min_fraction, 1.0) if c.fraction_law == "uniform" else math.exp(rng.uniform(math.log(c.min_fraction), 0.0))
         n_in = max(1, int(round(frac * P)))
         inp = np.sort(rng.choice(P, n_in, replace=False))
         out = np.arange(P) if not c.loss_angles or c.loss_angles >= P else np.sort(rng.choice(P, c.loss_angles, replace=False))
@@ -229,3 +242,35 @@ def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5
         rows.append({"fraction": f, "n_angles": n, "rms": float(np.mean(errs)), "l1_pre_mean": float(l1.mean()),
                      "l1_pre_std": float(l1.std()), "mse_pre_mean": float(mse.mean()), "mse_pre_std": float(mse.std())})
     return rows
+
+
+def subset_error_sources(model: UnifiedBTF, data, fraction: float = 0.2, seed: int = 0, repeats: int = 3) -> dict:
+    """Where the error of encoding from a random ``fraction`` of the angles comes from: RMS at all
+    configurations (reflectance units, mean of ``repeats`` draws) for
+    ``subset``: latent and whitening from the subset (what a deployed encoder has);
+    ``subset_features_full_whitening``: the encoder fed the subset whitened with the full
+    ABRDF's statistics, reconstructed with those; ``full_features_subset_whitening``: the latent
+    from all angles, reconstructed with the subset's statistics; and ``full`` (all angles)."""
+    torch = _torch()
+    rng = np.random.default_rng([seed, 11])
+    lg = np.log(np.maximum(data.values, 0) + model.eps)
+    mu_f, sd_f = whiten_subset(lg, np.arange(len(lg)))
+
+    def latent(idx, mu, sd):
+        x = np.transpose((lg[idx] - mu[:, None]) / sd[:, None], (1, 0, 2)).astype(np.float32)
+        with torch.no_grad():
+            return model.encoder(torch.from_numpy(stereo_pairs(data.light[idx], data.view[idx])),
+                                 torch.from_numpy(np.ascontiguousarray(x))).numpy()
+
+    def rms(z, mu, sd):
+        return float(np.sqrt(np.mean((model.reconstruct(z, mu, sd, data.light, data.view) - data.values) ** 2)))
+
+    z_f = latent(np.arange(len(lg)), mu_f, sd_f)
+    acc = {"subset": [], "subset_features_full_whitening": [], "full_features_subset_whitening": []}
+    for _ in range(repeats):
+        idx = np.sort(rng.choice(data.n_angles, max(1, int(round(fraction * data.n_angles))), replace=False))
+        mu, sd = whiten_subset(lg, idx)
+        acc["subset"].append(rms(latent(idx, mu, sd), mu, sd))
+        acc["subset_features_full_whitening"].append(rms(latent(idx, mu_f, sd_f), mu_f, sd_f))
+        acc["full_features_subset_whitening"].append(rms(z_f, mu, sd))
+    return {"fraction": fraction, "full": rms(z_f, mu_f, sd_f), **{k: float(np.mean(v)) for k, v in acc.items()}}
