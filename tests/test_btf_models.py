@@ -244,3 +244,26 @@ def test_unified_subset_error_sources(rng):
     # a fifth of 60 angles changes the whitening: the variants differ from the full figure
     assert part["full_features_subset_whitening"] != pytest.approx(part["full"], rel=1e-3)
     assert all(np.isfinite(v) for v in part.values())
+
+
+@pytest.mark.parametrize("law, median", [("uniform", 0.6), ("loguniform", 0.2 ** 0.5)])
+def test_unified_fraction_law(rng, law, median):
+    """The share of angles the encoder sees per step: uniform on [0.2, 1] (median 0.6) or
+    log-uniform (median sqrt(0.2) = 0.447). 200 seeded steps: the sample median's standard error
+    is about 0.03, the bound 0.07; 1/60 of rounding on 60 angles."""
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=200, m=8, batch=4, loss_angles=8, mlp_width=16, enc_hidden=16,
+                                       fraction_law=law))
+    seen, fwd = [], net.encoder.forward
+
+    def spy(dirs, values):
+        seen.append(values.shape[1] / data.n_angles)
+        return fwd(dirs, values)
+
+    net.encoder.forward = spy
+    net.fit([data], seed=0)
+    assert len(seen) == 200 and min(seen) >= 0.2 - 1 / 60 and max(seen) <= 1.0
+    assert abs(np.median(seen) - median) < 0.07
+    with pytest.raises(Exception, match="unknown unified fraction_law 'beta'"):
+        U.UnifiedBTF(U.UnifiedConfig(steps=1, fraction_law="beta")).fit([data])
