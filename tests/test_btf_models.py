@@ -216,6 +216,13 @@ def test_unified_materials_per_step_splits_the_batch(rng):
         step = calls[3 * s:3 * s + 3]
         assert sorted(k for k, _ in step) == [0, 1, 2]
         assert [n for _, n in step] == [3, 3, 2]
+    # fewer texels than materials: each material still gets one (no empty batch, finite loss)
+    calls.clear()
+    net.config.batch = 2
+    assert np.isfinite(net.fit(mats, seed=0)["loss"]) and [n for _, n in calls[:2]] == [1, 1] and len(calls) == 4 * 2
+    net.config.materials_per_step = 0
+    with pytest.raises(Exception, match="materials_per_step"):
+        net.fit(mats)
 
 
 def test_unified_l2_loss_seeded_and_unknown_loss_named(rng):

@@ -123,6 +123,8 @@ class UnifiedBTF:
             raise RigTwinError("unified model: no training materials")
         if c.loss not in ("l1", "l2", "weighted"):
             raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1, l2 or weighted)")
+        if c.materials_per_step < 1 or c.batch < 1:
+            raise RigTwinError(f"unified model: materials_per_step ({c.materials_per_step}) and batch ({c.batch}) must be >= 1")
         if c.fraction_law not in ("uniform", "loguniform"):
             raise RigTwinError(f"unknown unified fraction_law {c.fraction_law!r} (expected uniform or loguniform)")
         rng = np.random.default_rng([seed, 5])
@@ -138,7 +140,7 @@ class UnifiedBTF:
             bar = tqdm(total=c.steps, desc="unified fit", unit="step", leave=False)
         t0, c0 = time.perf_counter(), time.process_time()
         smooth = None
-        n_mat = max(1, min(c.materials_per_step, len(materials)))
+        n_mat = min(c.materials_per_step, len(materials), c.batch)  # every material gets a texel
         per = [c.batch // n_mat + (1 if i < c.batch % n_mat else 0) for i in range(n_mat)]
         for step in range(c.steps):
             ks = rng.choice(len(materials), size=n_mat, replace=False) if n_mat > 1 else [int(rng.integers(len(materials)))]
