@@ -89,7 +89,7 @@ def heldout_materials(crop=24):
 
 
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=2000, neural_loss="weighted",
-               materials_per_step=8, repeats=3, seed=0, save_to=None, log=print):
+               materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, seed=0, save_to=None, log=print):
     import yaml
 
     from pipeline.btf import dataset as D
@@ -108,7 +108,8 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
                           name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
     held = heldout_materials(crop)
     N.set_determinism(seed)
-    net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step))
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
+                                       fraction_law=fraction_law, min_fraction=min_fraction))
     info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
     if save_to is not None:
         from pipeline.btf.fit import save_unified
@@ -116,7 +117,8 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         Path(save_to).parent.mkdir(parents=True, exist_ok=True)
         save_unified(net, save_to)
     res = {"n_train_materials": len(train), "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
-           "unified_loss": unified_loss, "materials_per_step": materials_per_step, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
+           "unified_loss": unified_loss, "materials_per_step": materials_per_step,
+           "fraction_law": fraction_law, "min_fraction": min_fraction, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "materials": {}}
     for m in held:
         curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed, repeats=repeats)
@@ -146,6 +148,9 @@ def main(argv=None):
     ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted"), default="l2",
                     help="criterion 2 unified loss (l1: the thesis's L1 on log-whitened values)")
     ap.add_argument("--materials-per-step", type=int, default=8, help="criterion 2: materials in each unified step")
+    ap.add_argument("--fraction-law", choices=("uniform", "loguniform"), default="uniform",
+                    help="criterion 2: how each step's share of input angles is drawn")
+    ap.add_argument("--min-fraction", type=float, default=0.2, help="criterion 2: smallest training share of input angles")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -159,6 +164,7 @@ def main(argv=None):
         out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 12 else a.variants,
                                        steps=a.unified_steps or q or 12000, neural_steps=a.neural_steps or q or 2000,
                                        unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
+                                       fraction_law=a.fraction_law, min_fraction=a.min_fraction,
                                        save_to=Path(a.out) / "unified.pt" if a.out else None)
     print()
     if "criterion1" in out:
@@ -176,7 +182,7 @@ def main(argv=None):
     if "criterion2" in out:
         c = out["criterion2"]
         print(f"criterion 2: unified(32) on {c['n_train_materials']} twin variants, {c['unified_steps']} steps (loss "
-              f"{c['unified_loss']}, {c['materials_per_step']} materials per step), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
+              f"{c['unified_loss']}, {c['materials_per_step']} materials per step, fraction {c['fraction_law']} from {c['min_fraction']}), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
         print(f"  {'held-out':12s}{'unified':>9s}{'@20%':>9s}{'neural8':>9s}{'pca8':>9s}{'ratio':>8s}{'20/100':>8s}")
         for n, v in c["materials"].items():
             print(f"  {n:12s}{v['unified32']:9.4f}{v['unified32_at_20pct']:9.4f}{v['neural8']:9.4f}{v['pca8']:9.4f}"

@@ -274,3 +274,5 @@ def test_unified_fraction_law(rng, law, median):
     assert abs(np.median(seen) - median) < 0.07
     with pytest.raises(Exception, match="unknown unified fraction_law 'beta'"):
         U.UnifiedBTF(U.UnifiedConfig(steps=1, fraction_law="beta")).fit([data])
+    with pytest.raises(Exception, match=r"min_fraction \(0.0\) must be in \(0, 1\]"):
+        U.UnifiedBTF(U.UnifiedConfig(steps=1, min_fraction=0.0)).fit([data])
