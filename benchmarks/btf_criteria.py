@@ -34,6 +34,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default.yaml"
+CONVERGED = 1.05
+"""criterion 2's convergence: RMS with 20 % of the angles at most 5 % above the RMS with all"""
+DENSE_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
 
 
 def criterion1(steps=10000, crop=64, loss="weighted", blend=0.3, seed=0):
@@ -75,7 +78,9 @@ def per_material(m, neural_steps=3000, neural_loss="weighted", seed=0):
     return r_per, r_pca, info["train_time_s"]
 
 
-def heldout_materials(crop=24):
+def heldout_materials(crop=24, n_views=None):
+    """The default scene's samples at the thesis pattern (``n_views`` Fibonacci views and as
+    many lights; None: the thesis's 40, 1510 configurations on the default rig)."""
     from pipeline.btf import dataset as D
     from twin.rig import DEFAULT_RIG, load_rig
     from twin.sampling import make_pattern
@@ -83,13 +88,14 @@ def heldout_materials(crop=24):
     from pipeline.btf.truth import crop_window
 
     rig = load_rig(DEFAULT_RIG)
-    L, V = D.pattern_configurations(make_pattern("thesis"), rig)
+    L, V = D.pattern_configurations(make_pattern("thesis", n_views=n_views), rig)
     scene = load_scene(SCENE)
     return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
 
 
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=2000, neural_loss="weighted",
-               materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, seed=0, save_to=None, log=print):
+               materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
+               save_to=None, log=print):
     import yaml
 
     from pipeline.btf import dataset as D
@@ -130,10 +136,22 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
                                     "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats)}
         if log:
             log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}")
+    if dense_views:  # the thesis's Fig. 5.7 density (Bonn: 22801 configurations; 10 % = 2280)
+        for m in heldout_materials(crop, dense_views):
+            curve = U.fraction_curve(net, m, DENSE_FRACTIONS, seed=seed, repeats=repeats, targets=int(len(L)))
+            at = {r["fraction"]: r["rms"] for r in curve}
+            res["materials"][m.name].update({"dense_n_configurations": m.n_angles, "dense_curve": curve,
+                                             "dense_ratio_20_to_100": at[0.2] / at[1.0]})
+            if log:
+                log(f"  {m.name} at {m.n_angles} configurations: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f})")
     ratios = [v["ratio"] for v in res["materials"].values()]
     conv = [v["ratio_20_to_100"] for v in res["materials"].values()]
-    res.update({"max_ratio": max(ratios), "max_ratio_20_to_100": max(conv), "met": max(ratios) <= 2.0 and max(conv) <= 1.05,
-                "wall_s": time.perf_counter() - t0})
+    dense = [v["dense_ratio_20_to_100"] for v in res["materials"].values() if "dense_ratio_20_to_100" in v]
+    res.update({"max_ratio": max(ratios), "max_ratio_20_to_100": max(conv), "met_within_2x": max(ratios) <= 2.0,
+                "met_converged": max(conv) <= CONVERGED, "wall_s": time.perf_counter() - t0})
+    if dense:
+        res.update({"dense_views": dense_views, "max_dense_ratio_20_to_100": max(dense), "met_converged_dense": max(dense) <= CONVERGED})
+    res["met"] = res["met_within_2x"] and res["met_converged"]
     return res
 
 
@@ -151,6 +169,8 @@ def main(argv=None):
     ap.add_argument("--fraction-law", choices=("uniform", "loguniform"), default="uniform",
                     help="criterion 2: how each step's share of input angles is drawn")
     ap.add_argument("--min-fraction", type=float, default=0.2, help="criterion 2: smallest training share of input angles")
+    ap.add_argument("--dense-views", type=int, default=151,
+                    help="criterion 2: also the fraction curve at a thesis pattern of this many views and lights (0: no)")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -165,6 +185,7 @@ def main(argv=None):
                                        steps=a.unified_steps or q or 12000, neural_steps=a.neural_steps or q or 2000,
                                        unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
                                        fraction_law=a.fraction_law, min_fraction=a.min_fraction,
+                                       dense_views=(40 if a.quick else a.dense_views) or None,
                                        save_to=Path(a.out) / "unified.pt" if a.out else None)
     print()
     if "criterion1" in out:
@@ -187,8 +208,12 @@ def main(argv=None):
         for n, v in c["materials"].items():
             print(f"  {n:12s}{v['unified32']:9.4f}{v['unified32_at_20pct']:9.4f}{v['neural8']:9.4f}{v['pca8']:9.4f}"
                   f"{v['ratio']:8.2f}{v['ratio_20_to_100']:8.3f}")
-        print(f"  max ratio {c['max_ratio']:.2f} (target <= 2), max 20%/100% {c['max_ratio_20_to_100']:.3f} -> "
-              f"{'MET' if c['met'] else 'NOT MET'}; unified train {c['unified_train_time_s']:.0f} s wall")
+        print(f"  max ratio {c['max_ratio']:.2f} (target <= 2), max 20%/100% {c['max_ratio_20_to_100']:.3f} (target <= "
+              f"{CONVERGED}) -> {'MET' if c['met'] else 'NOT MET'}; unified train {c['unified_train_time_s']:.0f} s wall")
+        if "max_dense_ratio_20_to_100" in c:
+            print(f"  dense pattern ({c['dense_views']} views and lights), 20%/100%: " + ", ".join(
+                f"{n} {v['dense_ratio_20_to_100']:.3f} ({v['dense_n_configurations']} configurations)" for n, v in c["materials"].items())
+                + f" -> {'converged' if c['met_converged_dense'] else 'not converged'}")
     if a.out:
         from twin import fileio
 

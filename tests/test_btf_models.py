@@ -75,6 +75,15 @@ def test_unified_any_number_and_order_of_angles(rng):
     assert rec.shape == (5, data.n_texels, 3)
     rows = U.fraction_curve(net, data, fractions=(0.2, 1.0))
     assert [r["fraction"] for r in rows] == [0.2, 1.0] and all(np.isfinite(r["rms"]) for r in rows)
+    # the error measured at a seeded subset of the configurations (dense patterns): at 1.0 the
+    # same latents, so the RMS over 20 of 60 configurations is the root of the mean of those
+    # 20 squared errors; ``targets`` >= the count is the full figure
+    rec = net.reconstruct(z, mu, sd, data.light, data.view)
+    se = np.mean((rec - data.values) ** 2, axis=(1, 2))
+    at = np.sort(np.random.default_rng([0, 13]).choice(data.n_angles, 20, replace=False))
+    sub = U.fraction_curve(net, data, fractions=(1.0,), targets=20)[0]
+    assert sub["rms"] == pytest.approx(np.sqrt(se[at].mean()), rel=1e-5) and sub["rms"] != pytest.approx(rows[1]["rms"], rel=1e-3)
+    assert U.fraction_curve(net, data, fractions=(1.0,), targets=60)[0]["rms"] == pytest.approx(rows[1]["rms"], rel=1e-6)
 
 
 def test_export_round_trip_and_numpy_decode(rng, tmp_path):

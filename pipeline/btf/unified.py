@@ -222,14 +222,18 @@ class UnifiedBTF:
 
 
 def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), seed: int = 0,
-                   repeats: int = 1) -> list:
+                   repeats: int = 1, targets: int | None = None) -> list:
     """Thesis Fig. 5.7: error at all configurations of ``data`` when the encoder sees a random
     fraction of them. Per fraction: RMS in reflectance units, and mean and std over texels of
-    the per-texel L1 and MSE on the preprocessed values (whitened with the full ABRDF's stats)."""
+    the per-texel L1 and MSE on the preprocessed values (whitened with the full ABRDF's stats).
+    ``targets``: measure the error at that many seeded random configurations instead of all
+    (for dense patterns, where decoding every configuration costs minutes)."""
     rng = np.random.default_rng([seed, 7])
     lg = np.log(np.maximum(data.values, 0) + model.eps)
     mu, sd = whiten_subset(lg, np.arange(len(lg)))
-    ref = (lg - mu[:, None]) / sd[:, None]
+    at = np.arange(data.n_angles) if targets is None or targets >= data.n_angles else \
+        np.sort(np.random.default_rng([seed, 13]).choice(data.n_angles, targets, replace=False))
+    ref = (lg[at] - mu[:, None]) / sd[:, None]
     rows = []
     for f in fractions:
         errs, l1s, mses = [], [], []
@@ -237,8 +241,8 @@ def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5
             n = max(1, int(round(f * data.n_angles)))
             idx = np.sort(rng.choice(data.n_angles, n, replace=False))
             z, m, s = model.encode(data.values[idx], data.light[idx], data.view[idx])
-            rec = model.reconstruct(z, m, s, data.light, data.view)
-            errs.append(float(np.sqrt(np.mean((rec - data.values) ** 2))))
+            rec = model.reconstruct(z, m, s, data.light[at], data.view[at])
+            errs.append(float(np.sqrt(np.mean((rec - data.values[at]) ** 2))))
             pre = (np.log(rec + model.eps) - mu[:, None]) / sd[:, None]  # rec + eps = exp(.) > 0
             l1s.append(np.mean(np.abs(pre - ref), axis=(0, 2)))
             mses.append(np.mean((pre - ref) ** 2, axis=(0, 2)))
