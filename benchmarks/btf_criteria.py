@@ -155,6 +155,35 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     return res
 
 
+def plot_convergence(c, path):
+    """Criterion 2's fraction curves (thesis Fig. 5.7) against the number of input
+    configurations: RMS over the RMS with all of them, per held-out material, on the thesis
+    pattern (solid) and the dense one (dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pipeline.btf.study import _save_figure
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for i, (name, v) in enumerate(c["materials"].items()):
+        for key, style in (("curve", "-"), ("dense_curve", "--")):
+            if key in v:
+                n = [r["n_angles"] for r in v[key]]
+                e = np.array([r["rms"] for r in v[key]])
+                ax.plot(n, e / e[-1], style, marker="o", ms=3, color=f"C{i}",
+                        label=f"{name}, {n[-1]} configurations")
+                k20 = [r["fraction"] for r in v[key]].index(0.2)
+                ax.plot(n[k20], e[k20] / e[-1], "s", ms=7, mfc="none", color=f"C{i}")
+    ax.axhline(CONVERGED, color="k", lw=0.8, ls=":", label=f"converged: {CONVERGED}")
+    ax.set(xscale="log", xlabel="input configurations given to the encoder (squares: 20 %)",
+           ylabel="RMS / RMS with all configurations", title="Unified model on held-out materials")
+    ax.set_ylim(0.9, min(3.0, ax.get_ylim()[1]))
+    ax.legend(fontsize=7)
+    _save_figure(fig, path)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", choices=("1", "2", "all"), default="all")
@@ -219,6 +248,8 @@ def main(argv=None):
 
         Path(a.out).mkdir(parents=True, exist_ok=True)
         fileio.write_json(Path(a.out) / "criteria.json", out)
+        if "criterion2" in out:
+            plot_convergence(out["criterion2"], Path(a.out) / "convergence.png")
     return 0
 
 
