@@ -93,7 +93,7 @@ def heldout_materials(crop=24, n_views=None):
     return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
 
 
-def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=2000, neural_loss="weighted",
+def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
                save_to=None, log=print):
     import yaml
@@ -190,7 +190,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="a few hundred steps (checks the script, not the criteria)")
     ap.add_argument("--steps", type=int, help="criterion 1 neural steps (default 10000)")
     ap.add_argument("--unified-steps", type=int, help="criterion 2 unified steps (default 12000)")
-    ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 2000)")
+    ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 10000; 2000 leaves "
+                    "corduroy at 0.0039 against 0.0015)")
     ap.add_argument("--variants", type=int, default=12, help="criterion 2 training variants per material kind")
     ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted"), default="l2",
                     help="criterion 2 unified loss (l1: the thesis's L1 on log-whitened values)")
@@ -211,7 +212,7 @@ def main(argv=None):
         out["criterion1"] = criterion1(steps=a.steps or q or 10000)
     if a.part in ("2", "all"):
         out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 12 else a.variants,
-                                       steps=a.unified_steps or q or 12000, neural_steps=a.neural_steps or q or 2000,
+                                       steps=a.unified_steps or q or 12000, neural_steps=a.neural_steps or q or 10000,
                                        unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
                                        fraction_law=a.fraction_law, min_fraction=a.min_fraction,
                                        dense_views=(40 if a.quick else a.dense_views) or None,
