@@ -10,17 +10,19 @@ thread; same arguments, same numbers).
 2. unified(32) trained on twin material variants (pipeline.btf.study.material_variants), on
    the default scene's 4 samples (held out): RMS at all configurations with the encoder given
    100 % and 20 % of them, against a per-material neural(8) fitted on each (all configurations,
-   all texels). Target: unified <= 2 x per-material, and 20 % within a few % of 100 %.
+   all texels). Target: unified <= 2 x per-material, and 20 % within 5 % of 100 % (CONVERGED).
 
     .venv/bin/python benchmarks/btf_criteria.py [--part 1|2|all] [--out DIR]
 
 The defaults are the runs reported for issue 6. Part 1: 10000 steps, 578 s CPU of training,
 18 min wall on a loaded 2-core machine, neural / PCA(8) 0.46 (6000 steps: 408 s CPU, 0.69).
 Part 2: 48 training variants (12 per kind), unified 12000 steps with L2 and 8 materials per
-step (27 min on one thread), per-material 2000 steps: 40 min wall, max ratio 1.80. Earlier
-README rows: --unified-steps 8000, --variants 6, --materials-per-step 1, --unified-loss l1 or
-weighted. --quick runs 300 steps to check the
-script.
+step (27-40 min on one thread), per-material 10000 steps (13 min a material; the 2000 steps of
+the earlier runs gave max ratio 1.92, 10000 steps give 5.0), the fraction curve on the thesis
+pattern and on a dense one (--dense-views 151: 19457 configurations, 5 min): about 1.5 h wall.
+Earlier README rows: --neural-steps 2000, --unified-steps 8000, --variants 6,
+--materials-per-step 1, --unified-loss l1 or weighted; tried: --fraction-law loguniform with
+--min-fraction 0.2 or 0.1. --quick runs 300 steps to check the script.
 """
 from __future__ import annotations
 
