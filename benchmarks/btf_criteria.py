@@ -97,7 +97,11 @@ def heldout_materials(crop=24, n_views=None):
 
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
-               save_to=None, log=print):
+               save_to=None, pretrained=None, baseline=None, refine_steps=0, log=print):
+    """Criterion 2. ``pretrained``: a saved unified model (unified.pt) instead of training one;
+    ``baseline``: an earlier criteria.json whose per-material figures (same ``neural_steps``)
+    stand in for refitting them; ``refine_steps``: also the RMS with the encoder's latents
+    refined on the input angles (``UnifiedBTF.encode``), at 20 % and all of them."""
     import yaml
 
     from pipeline.btf import dataset as D
@@ -115,10 +119,20 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     train = [D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
                           name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
     held = heldout_materials(crop)
+    base_rows = _baseline_rows(baseline, neural_steps) if baseline else {}
     N.set_determinism(seed)
-    net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
-                                       fraction_law=fraction_law, min_fraction=min_fraction))
-    info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
+    if pretrained:
+        from pipeline.btf.fit import load_unified
+
+        net = load_unified(pretrained)
+        c = net.config
+        steps, unified_loss, materials_per_step, fraction_law, min_fraction = (
+            c.steps, c.loss, c.materials_per_step, c.fraction_law, c.min_fraction)
+        info = {"train_time_s": None, "cpu_time_s": None}
+    else:
+        net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
+                                           fraction_law=fraction_law, min_fraction=min_fraction))
+        info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
     if save_to is not None:
         from pipeline.btf.fit import save_unified
 
@@ -127,17 +141,29 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     res = {"n_train_materials": len(train), "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
            "unified_loss": unified_loss, "materials_per_step": materials_per_step,
            "fraction_law": fraction_law, "min_fraction": min_fraction, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
-           "neural_steps": neural_steps, "neural_loss": neural_loss, "materials": {}}
+           "neural_steps": neural_steps, "neural_loss": neural_loss, "pretrained": str(pretrained) if pretrained else None,
+           "baseline": str(baseline) if baseline else None, "refine_steps": refine_steps, "materials": {}}
     for m in held:
         curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed, repeats=repeats)
-        r_per, r_pca, t_per = per_material(m, neural_steps, neural_loss, seed)
+        if m.name in base_rows:
+            r_per, r_pca, t_per = (base_rows[m.name][k] for k in ("neural8", "pca8", "neural8_train_time_s"))
+        elif baseline:
+            raise SystemExit(f"{baseline}: no per-material figures for {m.name}")
+        else:
+            r_per, r_pca, t_per = per_material(m, neural_steps, neural_loss, seed)
         at = {r["fraction"]: r["rms"] for r in curve}
-        res["materials"][m.name] = {"unified32": at[1.0], "unified32_at_20pct": at[0.2], "neural8": r_per, "pca8": r_pca,
-                                    "ratio": at[1.0] / r_per, "ratio_20_to_100": at[0.2] / at[1.0],
-                                    "neural8_train_time_s": t_per, "curve": curve,
-                                    "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats)}
+        row = res["materials"][m.name] = {
+            "unified32": at[1.0], "unified32_at_20pct": at[0.2], "neural8": r_per, "pca8": r_pca,
+            "ratio": at[1.0] / r_per, "ratio_20_to_100": at[0.2] / at[1.0], "neural8_train_time_s": t_per, "curve": curve,
+            "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats)}
+        if refine_steps:
+            t1 = time.perf_counter()
+            rc = U.fraction_curve(net, m, (0.2, 1.0), seed=seed, repeats=repeats, refine_steps=refine_steps)
+            row.update({"refined_curve": rc, "unified32_refined": rc[1]["rms"], "refined_ratio": rc[1]["rms"] / r_per,
+                        "refined_ratio_20_to_100": rc[0]["rms"] / rc[1]["rms"], "refine_time_s": time.perf_counter() - t1})
         if log:
-            log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}")
+            log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}"
+                + (f"; refined {rc[1]['rms']:.4f} (20 %: {rc[0]['rms']:.4f})" if refine_steps else ""))
     if dense_views:  # the thesis's Fig. 5.7 density (Bonn: 22801 configurations; 10 % = 2280)
         for m in heldout_materials(crop, dense_views):
             curve = U.fraction_curve(net, m, DENSE_FRACTIONS, seed=seed, repeats=repeats, targets=int(len(L)))
@@ -154,7 +180,26 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     if dense:
         res.update({"dense_views": dense_views, "max_dense_ratio_20_to_100": max(dense), "met_converged_dense": max(dense) <= CONVERGED})
     res["met"] = res["met_within_2x"] and res["met_converged"]
+    if refine_steps:
+        rr = [v["refined_ratio"] for v in res["materials"].values()]
+        rcv = [v["refined_ratio_20_to_100"] for v in res["materials"].values()]
+        res.update({"max_refined_ratio": max(rr), "max_refined_ratio_20_to_100": max(rcv),
+                    "met_refined": max(rr) <= 2.0 and max(rcv) <= CONVERGED})
     return res
+
+
+def _baseline_rows(path, neural_steps):
+    """Per-material figures of an earlier criteria.json (its ``criterion2``), checked to come
+    from the same number of per-material steps."""
+    import json
+
+    try:
+        c = json.loads(Path(path).read_text())["criterion2"]
+    except (OSError, ValueError, KeyError) as e:
+        raise SystemExit(f"{path}: no criterion 2 results to take the per-material figures from ({e})") from None
+    if c.get("neural_steps") != neural_steps:
+        raise SystemExit(f"{path}: per-material figures are from {c.get('neural_steps')} steps, not {neural_steps}")
+    return c["materials"]
 
 
 def plot_convergence(c, path):
@@ -195,7 +240,7 @@ def main(argv=None):
     ap.add_argument("--neural-steps", type=int, help="criterion 2 per-material steps (default 10000; 2000 leaves "
                     "corduroy at 0.0039 against 0.0015)")
     ap.add_argument("--variants", type=int, default=12, help="criterion 2 training variants per material kind")
-    ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted"), default="l2",
+    ap.add_argument("--unified-loss", choices=("l1", "l2", "weighted", "weighted_l2"), default="l2",
                     help="criterion 2 unified loss (l1: the thesis's L1 on log-whitened values)")
     ap.add_argument("--materials-per-step", type=int, default=8, help="criterion 2: materials in each unified step")
     ap.add_argument("--fraction-law", choices=("uniform", "loguniform"), default="uniform",
@@ -203,6 +248,10 @@ def main(argv=None):
     ap.add_argument("--min-fraction", type=float, default=0.2, help="criterion 2: smallest training share of input angles")
     ap.add_argument("--dense-views", type=int, default=151,
                     help="criterion 2: also the fraction curve at a thesis pattern of this many views and lights (0: no)")
+    ap.add_argument("--model", help="criterion 2: evaluate this saved unified model (unified.pt) instead of training one")
+    ap.add_argument("--baseline", help="criterion 2: take the per-material figures from this earlier criteria.json")
+    ap.add_argument("--refine-steps", type=int, default=0,
+                    help="criterion 2: also refine the encoder's latents on the input angles for this many steps")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -218,6 +267,7 @@ def main(argv=None):
                                        unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
                                        fraction_law=a.fraction_law, min_fraction=a.min_fraction,
                                        dense_views=(40 if a.quick else a.dense_views) or None,
+                                       pretrained=a.model, baseline=a.baseline, refine_steps=a.refine_steps,
                                        save_to=Path(a.out) / "unified.pt" if a.out else None)
     print()
     if "criterion1" in out:
@@ -240,8 +290,13 @@ def main(argv=None):
         for n, v in c["materials"].items():
             print(f"  {n:12s}{v['unified32']:9.4f}{v['unified32_at_20pct']:9.4f}{v['neural8']:9.4f}{v['pca8']:9.4f}"
                   f"{v['ratio']:8.2f}{v['ratio_20_to_100']:8.3f}")
+        train_s = "pretrained" if c["unified_train_time_s"] is None else f"{c['unified_train_time_s']:.0f} s wall"
         print(f"  max ratio {c['max_ratio']:.2f} (target <= 2), max 20%/100% {c['max_ratio_20_to_100']:.3f} (target <= "
-              f"{CONVERGED}) -> {'MET' if c['met'] else 'NOT MET'}; unified train {c['unified_train_time_s']:.0f} s wall")
+              f"{CONVERGED}) -> {'MET' if c['met'] else 'NOT MET'}; unified train {train_s}")
+        if c["refine_steps"]:
+            print(f"  latents refined ({c['refine_steps']} steps): " + ", ".join(
+                f"{n} {v['unified32_refined']:.4f} ({v['refined_ratio']:.2f}x, 20%/100% {v['refined_ratio_20_to_100']:.3f})"
+                for n, v in c["materials"].items()) + f" -> {'MET' if c['met_refined'] else 'NOT MET'}")
         if "max_dense_ratio_20_to_100" in c:
             print(f"  dense pattern ({c['dense_views']} views and lights), 20%/100%: " + ", ".join(
                 f"{n} {v['dense_ratio_20_to_100']:.3f} ({v['dense_n_configurations']} configurations)" for n, v in c["materials"].items())

@@ -214,9 +214,9 @@ def test_unified_materials_per_step_splits_the_batch(rng):
                                        materials_per_step=3, loss="l2"))
     calls, inner = [], net._step_loss
 
-    def spy(lg, dirs, n_texels, r):
+    def spy(lg, dirs, n_texels, r, warm=False):
         calls.append((next(i for i, m in enumerate(mats) if np.allclose(np.exp(lg) - net.eps, m.values, atol=1e-5)), n_texels))
-        return inner(lg, dirs, n_texels, r)
+        return inner(lg, dirs, n_texels, r, warm)
 
     net._step_loss = spy
     info = net.fit(mats, seed=0)
@@ -243,8 +243,28 @@ def test_unified_l2_loss_seeded_and_unknown_loss_named(rng):
                                            loss="l2", materials_per_step=2))
         losses.append(net.fit(data, seed=0)["loss"])
     assert losses[0] == losses[1] and np.isfinite(losses[0])
-    with pytest.raises(Exception, match="unknown unified loss 'huber'.*l1, l2 or weighted"):
+    with pytest.raises(Exception, match="unknown unified loss 'huber'.*l1, l2, weighted or weighted_l2"):
         U.UnifiedBTF(U.UnifiedConfig(steps=2, loss="huber")).fit(data)
+
+
+def test_unified_weighted_l2_weights_and_warmup(rng):
+    """weighted_l2: the L2 times (blend + w) / (1 + blend) with w = ((x + eps) s)^2 at mean 1,
+    after ``warmup`` of the steps on the plain L2. Where every value is the same, w = 1 and the
+    weighted loss is the L2 itself, to float rounding; on varied reflectance it is another loss,
+    and with the whole fit as warm-up it is the L2 step for step."""
+    def run(data, loss, warmup=0.0):
+        N.set_determinism(0)
+        net = U.UnifiedBTF(U.UnifiedConfig(steps=12, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32,
+                                           loss=loss, warmup=warmup, materials_per_step=2))
+        return net.fit(data, seed=0)["loss"]
+
+    flat = [D.BTFData(np.full_like(m.values, 0.3), m.light, m.view, m.shape) for m in
+            (_tiny(np.random.default_rng(s)) for s in (1, 2))]
+    assert run(flat, "weighted_l2") == pytest.approx(run(flat, "l2"), rel=1e-5)
+    varied = [_tiny(np.random.default_rng(s)) for s in (1, 2)]
+    l2 = run(varied, "l2")
+    assert run(varied, "weighted_l2", warmup=1.0) == l2
+    assert abs(run(varied, "weighted_l2") - l2) > 1e-3 * l2
 
 
 def test_unified_subset_error_sources(rng):
@@ -260,6 +280,35 @@ def test_unified_subset_error_sources(rng):
     # a fifth of 60 angles changes the whitening: the variants differ from the full figure
     assert part["full_features_subset_whitening"] != pytest.approx(part["full"], rel=1e-3)
     assert all(np.isfinite(v) for v in part.values())
+
+
+def test_unified_refined_encoding(rng):
+    """refine_steps: the latents fitted through the frozen decoder to the samples given: the
+    fit's own loss (log-whitened L2 at those samples) falls, the decoder is left as it was, the
+    same seed gives the same latents, and the bad argument is named."""
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=300, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32))
+    net.fit([data], seed=0)
+    before = {k: v.clone() for k, v in net.decoder.state_dict().items()}
+
+    def fit_loss(z, mu, sd):
+        y = (np.log(data.values + net.eps) - mu[:, None]) / sd[:, None]
+        return float(np.mean((net.decode(z, data.light, data.view) - y) ** 2))
+
+    z0, mu, sd = net.encode(data.values, data.light, data.view)
+    z1, mu1, sd1 = net.encode(data.values, data.light, data.view, batch=16, refine_steps=200, refine_angles=24, seed=3)
+    assert np.array_equal(mu, mu1) and np.array_equal(sd, sd1)
+    # the encoder's latents after 300 training steps are not the decoder's best: 200 Adam steps
+    # at lr 1e-2 on the 60 samples take off 16 % of the loss (0.332 to 0.278; bound 8 %: a
+    # small decoder gives little room)
+    assert fit_loss(z1, mu, sd) < 0.92 * fit_loss(z0, mu, sd)
+    assert all(torch.equal(v, before[k]) for k, v in net.decoder.state_dict().items())
+    assert all(p.requires_grad for p in net.decoder.parameters())
+    z2, _, _ = net.encode(data.values, data.light, data.view, batch=16, refine_steps=200, refine_angles=24, seed=3)
+    assert np.array_equal(z1, z2)
+    with pytest.raises(Exception, match="refine_steps"):
+        net.encode(data.values, data.light, data.view, refine_steps=-1)
 
 
 @pytest.mark.parametrize("law, median", [("uniform", 0.6), ("loguniform", 0.2 ** 0.5)])

@@ -71,8 +71,12 @@ class UnifiedConfig:
     chapter 5, for hue and contrast); weighted: the L1 with first-order
     reflectance weights (x + eps) s normalised to mean 1, plus ``blend`` times the plain L1
     (the RMS is reported in reflectance units, dominated by the highlights the plain log-domain
-    L1 discounts)"""
+    L1 discounts); weighted_l2: chapter 4's per-material loss, the L2 weighted by each
+    sample's squared first-order reflectance sensitivity ((x + eps) s)^2 normalised to mean 1,
+    plus ``blend`` times the plain L2, after ``warmup`` of the steps on the plain L2"""
     blend: float = 0.3
+    warmup: float = 0.25
+    """weighted_l2: fraction of the steps on the plain L2 first (as the per-material model)"""
     width: int = DECODER_WIDTH
     hidden: int = DECODER_HIDDEN
 
@@ -121,8 +125,8 @@ class UnifiedBTF:
         c = self.config
         if not materials:
             raise RigTwinError("unified model: no training materials")
-        if c.loss not in ("l1", "l2", "weighted"):
-            raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1, l2 or weighted)")
+        if c.loss not in ("l1", "l2", "weighted", "weighted_l2"):
+            raise RigTwinError(f"unknown unified loss {c.loss!r} (expected l1, l2, weighted or weighted_l2)")
         if c.materials_per_step < 1 or c.batch < 1:
             raise RigTwinError(f"unified model: materials_per_step ({c.materials_per_step}) and batch ({c.batch}) must be >= 1")
         if c.fraction_law not in ("uniform", "loguniform"):
@@ -146,7 +150,8 @@ class UnifiedBTF:
         per = [c.batch // n_mat + (1 if i < c.batch % n_mat else 0) for i in range(n_mat)]
         for step in range(c.steps):
             ks = rng.choice(len(materials), size=n_mat, replace=False) if n_mat > 1 else [int(rng.integers(len(materials)))]
-            loss = sum(self._step_loss(logs[k], dirs[k], nb, rng) * nb for k, nb in zip(ks, per)) / sum(per)
+            warm = step < int(round(c.warmup * c.steps))
+            loss = sum(self._step_loss(logs[k], dirs[k], nb, rng, warm) * nb for k, nb in zip(ks, per)) / sum(per)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -164,9 +169,10 @@ class UnifiedBTF:
         return {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
                 "steps": c.steps}
 
-    def _step_loss(self, lg, dirs, n_texels, rng):
+    def _step_loss(self, lg, dirs, n_texels, rng, warm=False):
         """One material's share of a step: ``n_texels`` random texels of its log values lg
-        (P, T, 3), a random 20-100 % of its angles in, the loss on ``loss_angles`` of them."""
+        (P, T, 3), a random 20-100 % of its angles in, the loss on ``loss_angles`` of them
+        (``warm``: the plain L2, for weighted_l2's warm-up)."""
         torch = _torch()
         c = self.config
         P, T, _ = lg.shape
@@ -186,26 +192,65 @@ class UnifiedBTF:
         pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
         if c.loss == "l1":
             return torch.mean(torch.abs(pred - tgt))
-        if c.loss == "l2":
+        if c.loss == "l2" or (c.loss == "weighted_l2" and warm):
             return torch.mean((pred - tgt) ** 2)
         w = torch.from_numpy(np.ascontiguousarray(np.transpose(np.exp(x[out]) * sd[None, :, None], (1, 0, 2))))
+        if c.loss == "weighted_l2":  # reflectance error to first order: dx = (x + eps) s dy
+            w = w ** 2
+            return torch.mean((c.blend + w / torch.mean(w)) * (pred - tgt) ** 2) / (1 + c.blend)
         w = w / torch.mean(w)
         return torch.mean((c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
 
-    def encode(self, values, light, view, batch: int = 256):
+    def encode(self, values, light, view, batch: int = 256, refine_steps: int = 0, refine_angles: int = 64,
+               seed: int = 0):
         """Latent maps of reflectance values (n, T, 3) sampled at (light, view) (n pairs, any
-        n and order): (latents (T, k), mean (T,), std (T,))."""
+        n and order): (latents (T, k), mean (T,), std (T,)).
+
+        ``refine_steps`` > 0: then fit the encoder's latents to the same samples through the
+        frozen decoder (Adam, lr 1e-2, L2 on the log-whitened values at ``refine_angles``
+        seeded random samples per step, ``batch`` texels at a time). Not in the thesis; it
+        costs T x refine_steps x refine_angles decoder evaluations (held-out twin corduroy,
+        576 texels, 300 steps: about 75 s on one CPU thread, RMS 0.0074 to 0.0052)."""
         torch = _torch()
+        if refine_steps < 0 or refine_angles < 1:
+            raise RigTwinError(f"unified encode: refine_steps ({refine_steps}) must be >= 0 and refine_angles "
+                               f"({refine_angles}) >= 1")
         lg = np.log(np.maximum(values, 0) + self.eps).astype(np.float32)
         mu, sd = whiten_subset(lg, np.arange(len(lg)))
         d = torch.from_numpy(stereo_pairs(light, view))
+        gen = torch.Generator().manual_seed(int(seed))
         out = []
-        with torch.no_grad():
-            for t0 in range(0, lg.shape[1], batch):
-                sl = slice(t0, min(lg.shape[1], t0 + batch))
-                x = (lg[:, sl] - mu[sl][:, None]) / sd[sl][:, None]
-                out.append(self.encoder(d, torch.from_numpy(np.ascontiguousarray(np.transpose(x, (1, 0, 2))))).numpy())
+        for t0 in range(0, lg.shape[1], batch):
+            sl = slice(t0, min(lg.shape[1], t0 + batch))
+            x = torch.from_numpy(np.ascontiguousarray(np.transpose((lg[:, sl] - mu[sl][:, None]) / sd[sl][:, None], (1, 0, 2))))
+            with torch.no_grad():
+                z = self.encoder(d, x)
+            if refine_steps:
+                z = self._refine(z, d, x, refine_steps, refine_angles, gen)
+            out.append(z.numpy())
         return np.concatenate(out).astype(np.float32), mu.astype(np.float32), sd.astype(np.float32)
+
+    def _refine(self, z, d, x, steps, n_angles, gen):
+        """Latents z (B, k) fitted to whitened samples x (B, n, 3) at directions d (n, 4)."""
+        torch = _torch()
+        frozen = [p for p in self.decoder.parameters() if p.requires_grad]
+        for p in frozen:
+            p.requires_grad_(False)
+        try:
+            z = z.clone().requires_grad_(True)
+            opt = torch.optim.Adam([z], lr=1e-2)
+            k = min(n_angles, len(d))
+            for _ in range(steps):
+                idx = torch.randperm(len(d), generator=gen)[:k]
+                pred = self.decoder(torch.cat([z[:, None, :].expand(-1, k, -1), d[idx][None].expand(len(z), -1, -1)], -1))
+                loss = torch.mean((pred - x[:, idx]) ** 2)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+            return z.detach()
+        finally:
+            for p in frozen:
+                p.requires_grad_(True)
 
     def decode(self, latents, light, view) -> np.ndarray:
         from .neural import decode_torch
@@ -222,12 +267,13 @@ class UnifiedBTF:
 
 
 def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), seed: int = 0,
-                   repeats: int = 1, targets: int | None = None) -> list:
+                   repeats: int = 1, targets: int | None = None, refine_steps: int = 0) -> list:
     """Thesis Fig. 5.7: error at all configurations of ``data`` when the encoder sees a random
     fraction of them. Per fraction: RMS in reflectance units, and mean and std over texels of
     the per-texel L1 and MSE on the preprocessed values (whitened with the full ABRDF's stats).
     ``targets``: measure the error at that many seeded random configurations instead of all
-    (for dense patterns, where decoding every configuration costs minutes)."""
+    (for dense patterns, where decoding every configuration costs minutes). ``refine_steps``:
+    the encoder's latents refined on the input subset (``UnifiedBTF.encode``)."""
     rng = np.random.default_rng([seed, 7])
     lg = np.log(np.maximum(data.values, 0) + model.eps)
     mu, sd = whiten_subset(lg, np.arange(len(lg)))
@@ -240,7 +286,7 @@ def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5
         for _ in range(repeats):
             n = max(1, int(round(f * data.n_angles)))
             idx = np.sort(rng.choice(data.n_angles, n, replace=False))
-            z, m, s = model.encode(data.values[idx], data.light[idx], data.view[idx])
+            z, m, s = model.encode(data.values[idx], data.light[idx], data.view[idx], refine_steps=refine_steps, seed=seed)
             rec = model.reconstruct(z, m, s, data.light[at], data.view[at])
             errs.append(float(np.sqrt(np.mean((rec - data.values[at]) ** 2))))
             pre = (np.log(rec + model.eps) - mu[:, None]) / sd[:, None]  # rec + eps = exp(.) > 0
