@@ -36,6 +36,9 @@ def add_parser(sub, name):
                         "first-order reflectance weights; the default) or reflectance (L2 on the values)")
     p.add_argument("--pretrained", help="unified: a trained unified model (folder with unified.pt); "
                                         "without it the unified model is trained on SOURCE")
+    p.add_argument("--refine-steps", type=int, default=0,
+                   help="unified: refine the encoder's latents on the fitted configurations through the frozen "
+                        "decoder for this many steps (0: the encoder's latents, as the thesis)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -58,6 +61,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     if args.latent < 1:
         raise RigTwinError(f"--latent must be >= 1, got {args.latent}")
+    if args.refine_steps and args.model != "unified":
+        raise RigTwinError("--refine-steps applies to --model unified only")
     if args.truth:
         data = truth_source(args.truth, args.sample, args.pattern, args.crop)
     elif args.source:
@@ -81,7 +86,8 @@ def run(args) -> int:
             raise RigTwinError("--loss applies to --model neural only")
         cfg["loss"] = args.loss
     m = fit_btf(data, args.model, args.latent, args.seed, args.heldout, args.train_crop or None, cfg,
-                pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty())
+                pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty(),
+                refine_steps=args.refine_steps)
     print(f"{args.model}({m['latent']}) on {data.name} ({data.n_angles} configurations, {data.shape[0]}x{data.shape[1]} "
           f"texels): rms {m['rms']:.4f}, held-out angles {m.get('rms_heldout_angles', float('nan')):.4f}, "
           f"1:{m['compression_ratio']:.1f}, {m['n_coefficients']} coefficients, trained in {m['train_time_s']:.1f} s")

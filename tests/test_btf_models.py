@@ -205,6 +205,27 @@ def test_linear_pca_baseline_exact_on_low_rank(rng):
     assert "rms_heldout_angles" in m["baselines"]["linear_pca8"]
 
 
+def test_fit_btf_unified_exports_and_refines(rng, tmp_path):
+    """The unified model through fit_btf (rigtwin fit --model unified): metrics and unified.pt
+    written, the same seed gives the same figures, a saved model is reused as ``pretrained``,
+    and refine_steps records the encoder's own RMS next to the refined one."""
+    from pipeline.btf.fit import fit_btf
+
+    data = _tiny(rng)
+    cfg = {"steps": 40, "m": 16, "batch": 8, "loss_angles": 16, "mlp_width": 32, "enc_hidden": 32}
+    a = fit_btf(data, "unified", 8, seed=1, train_crop=4, config=cfg, out_dir=tmp_path / "a", baselines=("pca8",))
+    b = fit_btf(data, "unified", 8, seed=1, train_crop=4, config=cfg, baselines=("pca8",))
+    for k in ("rms", "rms_heldout_angles", "compression_ratio", "n_coefficients"):
+        assert a[k] == b[k] and np.isfinite(a[k])
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert m["rms"] == a["rms"] and "pca8" in m["baselines"] and (tmp_path / "a" / "unified.pt").exists()
+    p = fit_btf(data, "unified", 8, seed=1, pretrained=tmp_path / "a", baselines=(), refine_steps=20)
+    assert p["pretrained"] and p["train_time_s"] == 0.0 and p["refine_steps"] == 20
+    # the pretrained model's encoder on the same data: the unrefined figure is a's
+    assert p["rms_unrefined"] == pytest.approx(a["rms"], rel=1e-5) and np.isfinite(p["rms"])
+    assert p["rms"] != p["rms_unrefined"]
+
+
 def test_unified_materials_per_step_splits_the_batch(rng):
     """materials_per_step: each step takes its texels from that many distinct materials, the
     batch split as evenly as it goes (8 over 3: 3, 3, 2)."""

@@ -58,3 +58,10 @@ def test_missing_rig_file(capsys, tmp_path):
 def test_bad_option_value(capsys, tmp_path):
     code, err = run(capsys, ["plan", "--n-views", "0", "--out", str(tmp_path)])
     assert code == 2 and "--n-views must be >= 1" in err[0]
+
+
+def test_fit_refine_steps_needs_the_unified_model(capsys, tmp_path):
+    code, err = run(capsys, ["fit", "--truth", "scenes/default.yaml", "--model", "neural", "--refine-steps", "5",
+                             "--out", str(tmp_path / "m")])
+    assert code == 2 and len(err) == 1 and "--refine-steps applies to --model unified only" in err[0]
+    assert not (tmp_path / "m").exists()

@@ -54,11 +54,14 @@ def _linear_pca_entry(train, test, W, k, crop):
 
 def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int = 0, heldout: float = 0.2,
             train_crop: int | None = 32, config: dict | None = None, pretrained=None, out_dir=None,
-            progress: bool = False, baselines=("pca8", "pca16", "pca32", "linear_pca8") + INTERPOLATIONS) -> dict:
+            progress: bool = False, baselines=("pca8", "pca16", "pca32", "linear_pca8") + INTERPOLATIONS,
+            refine_steps: int = 0) -> dict:
     """Fit ``model`` on ``data`` and return the metrics (written to out_dir/metrics.json with the
     exported model when out_dir is given). Held-out: a seeded ``heldout`` fraction of the
     configurations, never seen by the fit. Training texels: the centred ``train_crop`` square
-    (None: all); the latent maps are then inferred for every texel (thesis 4.2.3)."""
+    (None: all); the latent maps are then inferred for every texel (thesis 4.2.3). Unified:
+    ``refine_steps`` > 0 refines the encoder's latents on the fitted configurations
+    (``UnifiedBTF.encode``; ``rms_unrefined`` is the encoder's own figure)."""
     if model not in MODELS:
         raise RigTwinError(f"unknown model {model!r} (expected one of: {', '.join(MODELS)})")
     if latent < 1:
@@ -131,6 +134,11 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int =
         t0 = time.perf_counter()
         z, mu, sd = net.encode(train.values, train.light, train.view)
         enc_t = time.perf_counter() - t0
+        if refine_steps:
+            metrics["rms_unrefined"] = rms(net.reconstruct(z, mu, sd, train.light, train.view), train.values)
+            t0 = time.perf_counter()
+            z, mu, sd = net.encode(train.values, train.light, train.view, refine_steps=refine_steps, seed=seed)
+            metrics.update({"refine_steps": refine_steps, "refine_time_s": time.perf_counter() - t0})
         rec = net.reconstruct(z, mu, sd, train.light, train.view)
         k = net.config.latent
         sizes = N.neural_sizes(k, train.n_angles, train.n_texels, net.config.width, net.config.hidden)
@@ -144,7 +152,6 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int =
             metrics["rms_heldout_angles"] = rms(net.reconstruct(z, mu, sd, test.light, test.view), test.values)
         torch_model, lat = net.decoder, z
         art = {"kind": "unified", "net": net}
-        del c0
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
