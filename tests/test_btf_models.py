@@ -328,6 +328,18 @@ def test_unified_refined_encoding(rng):
     assert all(p.requires_grad for p in net.decoder.parameters())
     z2, _, _ = net.encode(data.values, data.light, data.view, batch=16, refine_steps=200, refine_angles=24, seed=3)
     assert np.array_equal(z1, z2)
+    # a model trained with weighted_l2 refines with those weights: other latents, and a lower
+    # weighted fit loss than the encoder's
+    net.config.loss = "weighted_l2"
+    zw, _, _ = net.encode(data.values, data.light, data.view, batch=16, refine_steps=200, refine_angles=24, seed=3)
+    w = ((data.values + net.eps) * sd[:, None]) ** 2
+    w = (net.config.blend + w / w.mean()) / (1 + net.config.blend)
+
+    def wloss(z):
+        y = (np.log(data.values + net.eps) - mu[:, None]) / sd[:, None]
+        return float(np.mean(w * (net.decode(z, data.light, data.view) - y) ** 2))
+
+    assert not np.allclose(zw, z1) and wloss(zw) < wloss(z0)
     with pytest.raises(Exception, match="refine_steps"):
         net.encode(data.values, data.light, data.view, refine_steps=-1)
 

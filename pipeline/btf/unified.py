@@ -208,9 +208,10 @@ class UnifiedBTF:
 
         ``refine_steps`` > 0: then fit the encoder's latents to the same samples through the
         frozen decoder (Adam, lr 1e-2, L2 on the log-whitened values at ``refine_angles``
-        seeded random samples per step, ``batch`` texels at a time). Not in the thesis; it
+        seeded random samples per step, ``batch`` texels at a time; a model trained with
+        weighted_l2 refines with its weights and blend). Not in the thesis; it
         costs T x refine_steps x refine_angles decoder evaluations (held-out twin corduroy,
-        576 texels, 300 steps: about 75 s on one CPU thread, RMS 0.0074 to 0.0052)."""
+        576 texels, 300 steps: 75-100 s on one CPU thread, RMS 0.0074 to 0.0052)."""
         torch = _torch()
         if refine_steps < 0 or refine_angles < 1:
             raise RigTwinError(f"unified encode: refine_steps ({refine_steps}) must be >= 0 and refine_angles "
@@ -226,12 +227,18 @@ class UnifiedBTF:
             with torch.no_grad():
                 z = self.encoder(d, x)
             if refine_steps:
-                z = self._refine(z, d, x, refine_steps, refine_angles, gen)
+                w = None
+                if self.config.loss == "weighted_l2":  # the training loss's weights, ((x + eps) s)^2
+                    w = torch.from_numpy(np.ascontiguousarray(np.transpose(
+                        (np.exp(lg[:, sl]) * sd[sl][None, :, None]) ** 2, (1, 0, 2))))
+                    w = (self.config.blend + w / torch.mean(w)) / (1 + self.config.blend)
+                z = self._refine(z, d, x, refine_steps, refine_angles, gen, w)
             out.append(z.numpy())
         return np.concatenate(out).astype(np.float32), mu.astype(np.float32), sd.astype(np.float32)
 
-    def _refine(self, z, d, x, steps, n_angles, gen):
-        """Latents z (B, k) fitted to whitened samples x (B, n, 3) at directions d (n, 4)."""
+    def _refine(self, z, d, x, steps, n_angles, gen, w=None):
+        """Latents z (B, k) fitted to whitened samples x (B, n, 3) at directions d (n, 4),
+        the squared errors weighted by w (B, n, 3) when given."""
         torch = _torch()
         frozen = [p for p in self.decoder.parameters() if p.requires_grad]
         for p in frozen:
@@ -243,7 +250,8 @@ class UnifiedBTF:
             for _ in range(steps):
                 idx = torch.randperm(len(d), generator=gen)[:k]
                 pred = self.decoder(torch.cat([z[:, None, :].expand(-1, k, -1), d[idx][None].expand(len(z), -1, -1)], -1))
-                loss = torch.mean((pred - x[:, idx]) ** 2)
+                e2 = (pred - x[:, idx]) ** 2
+                loss = torch.mean(e2 if w is None else w[:, idx] * e2)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
