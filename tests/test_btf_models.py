@@ -321,7 +321,7 @@ def test_unified_refined_encoding(rng):
     z1, mu1, sd1 = net.encode(data.values, data.light, data.view, batch=16, refine_steps=200, refine_angles=24, seed=3)
     assert np.array_equal(mu, mu1) and np.array_equal(sd, sd1)
     # the encoder's latents after 300 training steps are not the decoder's best: 200 Adam steps
-    # at lr 1e-2 on the 60 samples take off 16 % of the loss (0.332 to 0.278; bound 8 %: a
+    # (lr 1e-2, cosine decay) on the 60 samples take off 14 % of the loss (0.332 to 0.286; bound 8 %: a
     # small decoder gives little room)
     assert fit_loss(z1, mu, sd) < 0.92 * fit_loss(z0, mu, sd)
     assert all(torch.equal(v, before[k]) for k, v in net.decoder.state_dict().items())

@@ -207,11 +207,11 @@ class UnifiedBTF:
         n and order): (latents (T, k), mean (T,), std (T,)).
 
         ``refine_steps`` > 0: then fit the encoder's latents to the same samples through the
-        frozen decoder (Adam, lr 1e-2, L2 on the log-whitened values at ``refine_angles``
+        frozen decoder (Adam, lr 1e-2 with cosine decay, L2 on the log-whitened values at ``refine_angles``
         seeded random samples per step, ``batch`` texels at a time; a model trained with
         weighted_l2 refines with its weights and blend). Not in the thesis; it
         costs T x refine_steps x refine_angles decoder evaluations (held-out twin corduroy,
-        576 texels, 300 steps: 75-100 s on one CPU thread, RMS 0.0074 to 0.0052)."""
+        576 texels, 300 steps: 85-100 s on one CPU thread, RMS 0.0074 to 0.0046)."""
         torch = _torch()
         if refine_steps < 0 or refine_angles < 1:
             raise RigTwinError(f"unified encode: refine_steps ({refine_steps}) must be >= 0 and refine_angles "
@@ -246,6 +246,7 @@ class UnifiedBTF:
         try:
             z = z.clone().requires_grad_(True)
             opt = torch.optim.Adam([z], lr=1e-2)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)) * 0.97 + 0.03)
             k = min(n_angles, len(d))
             for _ in range(steps):
                 idx = torch.randperm(len(d), generator=gen)[:k]
@@ -255,6 +256,7 @@ class UnifiedBTF:
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
+                sched.step()
             return z.detach()
         finally:
             for p in frozen:
