@@ -22,7 +22,11 @@ the earlier runs gave max ratio 1.92, 10000 steps give 5.0), the fraction curve 
 pattern and on a dense one (--dense-views 151: 19457 configurations, 5 min): about 1.5 h wall.
 Earlier README rows: --neural-steps 2000, --unified-steps 8000, --variants 6,
 --materials-per-step 1, --unified-loss l1 or weighted; tried: --fraction-law loguniform with
---min-fraction 0.2 or 0.1. --quick runs 300 steps to check the script.
+--min-fraction 0.2 or 0.1; --unified-loss weighted_l2 (worse: corduroy 0.0099 against 0.0074).
+--model DIR/unified.pt evaluates a saved model instead of training one, --baseline
+DIR/criteria.json takes the per-material figures of an earlier run (same --neural-steps), and
+--refine-steps N adds the RMS with the latents refined on the input angles (about 25 min more
+for the 4 materials at 300 steps). --quick runs 300 steps to check the script.
 """
 from __future__ import annotations
 
