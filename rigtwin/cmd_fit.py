@@ -61,6 +61,8 @@ def run(args) -> int:
     t0 = time.perf_counter()
     if args.latent < 1:
         raise RigTwinError(f"--latent must be >= 1, got {args.latent}")
+    if args.refine_steps < 0:
+        raise RigTwinError(f"--refine-steps must be >= 0, got {args.refine_steps}")
     if args.refine_steps and args.model != "unified":
         raise RigTwinError("--refine-steps applies to --model unified only")
     if args.truth:

@@ -286,6 +286,8 @@ def test_unified_weighted_l2_weights_and_warmup(rng):
     l2 = run(varied, "l2")
     assert run(varied, "weighted_l2", warmup=1.0) == l2
     assert abs(run(varied, "weighted_l2") - l2) > 1e-3 * l2
+    with pytest.raises(Exception, match=r"warmup \(1.5\)"):
+        run(varied, "weighted_l2", warmup=1.5)
 
 
 def test_unified_subset_error_sources(rng):

@@ -65,3 +65,6 @@ def test_fit_refine_steps_needs_the_unified_model(capsys, tmp_path):
                              "--out", str(tmp_path / "m")])
     assert code == 2 and len(err) == 1 and "--refine-steps applies to --model unified only" in err[0]
     assert not (tmp_path / "m").exists()
+    code, err = run(capsys, ["fit", "--truth", "scenes/default.yaml", "--model", "unified", "--refine-steps", "-3",
+                             "--out", str(tmp_path / "m")])
+    assert code == 2 and len(err) == 1 and "--refine-steps must be >= 0, got -3" in err[0]

@@ -131,6 +131,8 @@ class UnifiedBTF:
             raise RigTwinError(f"unified model: materials_per_step ({c.materials_per_step}) and batch ({c.batch}) must be >= 1")
         if c.fraction_law not in ("uniform", "loguniform"):
             raise RigTwinError(f"unknown unified fraction_law {c.fraction_law!r} (expected uniform or loguniform)")
+        if not 0 <= c.warmup <= 1:
+            raise RigTwinError(f"unified model: warmup ({c.warmup}) must be in [0, 1]")
         if not 0 < c.min_fraction <= 1:
             raise RigTwinError(f"unified model: min_fraction ({c.min_fraction}) must be in (0, 1]")
         rng = np.random.default_rng([seed, 5])
