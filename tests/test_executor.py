@@ -101,9 +101,10 @@ def assert_each_once(session, plan):
 # -- the emulated 50-configuration run ---------------------------------------------------------
 def test_emulated_run_of_50_configurations(plan50, rig, tmp_path):
     """Smoke + feature: 50 configurations on the emulated bus at 50x, every stop within one
-    encoder tick, measured duration within 2 % of the plan's BTF capture time.
+    encoder tick, measured duration no shorter than the plan's BTF capture time and at most
+    10 % longer.
 
-    Why 2 % holds: the executor waits exactly the planned settle, download and shooting times
+    Why the measured time is close: the executor waits exactly the planned settle, download and shooting times
     on deadlines and streams every move for exactly its planned duration, so the measured time
     exceeds the plan only by the arrival wait after each move: the servos' lag behind the
     streamed setpoints (their own trapezoidal profile, 1.2 x the joint limits, about 0.2 s)
@@ -112,6 +113,9 @@ def test_emulated_run_of_50_configurations(plan50, rig, tmp_path):
     (4 x 0.5 ms per Sync Read, 0.1 s virtual). Measured on 2 cores: 0.3 s per configuration,
     15-17 s over the plan's 2119 s, +0.7-0.8 %; +1.3 % with a busy loop hogging one core.
     A configuration takes 42 s, 40 s of it shooting, so 2 % is 0.85 s of slack per configuration.
+    But the figure is wall-clock time: with two other CPU-bound jobs on the 2 cores it came to
+    +4.98 % (2026-12-18), so the bound is 10 %, which still fails an executor that repeats the
+    shooting wait (+95 %); a shortened wait fails the lower bound, which no load can hide.
     """
     session = tmp_path / "s"
     x = 50.0
@@ -130,7 +134,7 @@ def test_emulated_run_of_50_configurations(plan50, rig, tmp_path):
     assert res["max_tracking_error_rad"] <= 1 / ct.ticks_per_rad(10.0)
     m, p = res["measured_duration_s"], res["predicted_duration_s"]
     assert p == pytest.approx(json.loads((plan50 / "plan_details.json").read_text())["timeline"]["btf_s"], rel=1e-12)
-    assert p * (1 - 1e-3) <= m <= p * 1.02, f"measured {m:.1f} s, predicted {p:.1f} s ({100 * (m / p - 1):+.2f} %)"
+    assert p * (1 - 1e-3) <= m <= p * 1.10, f"measured {m:.1f} s, predicted {p:.1f} s ({100 * (m / p - 1):+.2f} %)"
 
 
 # -- kill -9, Ctrl-C, resume -------------------------------------------------------------------
