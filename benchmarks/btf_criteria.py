@@ -120,8 +120,10 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     rig = load_rig(DEFAULT_RIG)
     base = yaml.safe_load(SCENE.read_text())
     L, V = D.pattern_configurations(make_pattern("thesis"), rig)
-    train = [D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
-                          name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
+    variants = material_variants(n_per_kind, seed)
+    train = [] if pretrained else [  # a pretrained model needs no training truth
+        D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
+                     name=s["name"]) for j, s in enumerate(variants)]
     held = heldout_materials(crop)
     base_rows = _baseline_rows(baseline, neural_steps) if baseline else {}
     N.set_determinism(seed)
@@ -142,7 +144,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
 
         Path(save_to).parent.mkdir(parents=True, exist_ok=True)
         save_unified(net, save_to)
-    res = {"n_train_materials": len(train), "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
+    res = {"n_train_materials": len(variants), "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
            "unified_loss": unified_loss, "materials_per_step": materials_per_step,
            "fraction_law": fraction_law, "min_fraction": min_fraction, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "pretrained": str(pretrained) if pretrained else None,

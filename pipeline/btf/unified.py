@@ -107,6 +107,14 @@ def _modules(c: UnifiedConfig):
     return Encoder(), make_decoder(c.latent, c.width, c.hidden)
 
 
+def sensitivity(logv, sd, power: int = 1):
+    """First-order reflectance sensitivity of log-whitened values, ((x + eps) s)^power, from log
+    values logv (P, B, 3) and the texels' std sd (B,), as a (B, P, 3) tensor (the weighted
+    losses' weights before their normalisation)."""
+    torch = _torch()
+    return torch.from_numpy(np.ascontiguousarray(np.transpose((np.exp(logv) * sd[None, :, None]) ** power, (1, 0, 2))))
+
+
 def whiten_subset(logv, idx):
     """logv (P, B, 3) log values; statistics over the configurations idx -> (mean, std) (B,)."""
     sub = logv[idx]
@@ -196,9 +204,8 @@ class UnifiedBTF:
             return torch.mean(torch.abs(pred - tgt))
         if c.loss == "l2" or (c.loss == "weighted_l2" and warm):
             return torch.mean((pred - tgt) ** 2)
-        w = torch.from_numpy(np.ascontiguousarray(np.transpose(np.exp(x[out]) * sd[None, :, None], (1, 0, 2))))
+        w = sensitivity(x[out], sd, 2 if c.loss == "weighted_l2" else 1)
         if c.loss == "weighted_l2":  # reflectance error to first order: dx = (x + eps) s dy
-            w = w ** 2
             return torch.mean((c.blend + w / torch.mean(w)) * (pred - tgt) ** 2) / (1 + c.blend)
         w = w / torch.mean(w)
         return torch.mean((c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
@@ -231,8 +238,7 @@ class UnifiedBTF:
             if refine_steps:
                 w = None
                 if self.config.loss == "weighted_l2":  # the training loss's weights, ((x + eps) s)^2
-                    w = torch.from_numpy(np.ascontiguousarray(np.transpose(
-                        (np.exp(lg[:, sl]) * sd[sl][None, :, None]) ** 2, (1, 0, 2))))
+                    w = sensitivity(lg[:, sl], sd[sl], 2)
                     w = (self.config.blend + w / torch.mean(w)) / (1 + self.config.blend)
                 z = self._refine(z, d, x, refine_steps, refine_angles, gen, w)
             out.append(z.numpy())
