@@ -346,10 +346,13 @@ class EmulatedServo:
             self.set("goal_position", self.goal)
             self.xt, self.vt, self.v = self.x, 0.0, 0.0
 
-    def power_cycle(self, now: float, off_s: float):
-        self.advance(now)
-        self._power_on(now + off_s)
-        self.mute_until = now + off_s
+    def power_cycle(self, cut: float, off_s: float):
+        """Power off at virtual time `cut`, back on at cut + off_s. When the servo was already
+        moved past `cut` (the fault was noticed late), that motion stands: the power-on state
+        replaces it all but the shaft angle."""
+        self.advance(cut)
+        self._power_on(max(cut + off_s, self.t))
+        self.mute_until = cut + off_s
 
     def hardware_fault(self, bit: int):
         self.hw_error |= 1 << bit
@@ -643,11 +646,14 @@ class Emulator:
                 continue
             self._fired.add(id(f))
             for s in self._targets(f):
+                if f.kind == "powerloss":
+                    # the cut happens at after_s, not at this (possibly late) tick: a busy host
+                    # must not keep the servo dark past after_s + off_s
+                    s.power_cycle(f.after_s, f.off_s)
+                    continue
                 s.advance(now)
                 if f.kind in HW_FAULT_BITS:
                     s.hardware_fault(HW_FAULT_BITS[f.kind])
-                elif f.kind == "powerloss":
-                    s.power_cycle(now, f.off_s)
                 elif f.kind == "stuck":
                     s.stuck = True
         for s in self.servos.values():

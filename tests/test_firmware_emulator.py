@@ -365,17 +365,33 @@ def test_powerloss_resets_ram_and_loses_turns():
         ph.write1ByteTxRx(port, 1, A["torque_enable"], 1)
         ph.write4ByteTxRx(port, 1, A["profile_velocity"], 77)
         assert ph.read4ByteTxRx(port, 1, A["present_position"])[0] == 2 * 4096 + 7
-        cut = emu.virtual_time()
+        cut = round(emu.virtual_time(), 3)
         emu.inject(f"powerloss:after_s={cut:.3f},off_s=3")
         res = ph.ping(port, 1)[1]
         if emu.virtual_time() < cut + 3:  # certainly processed while the power was off
             assert res == COMM_RX_TIMEOUT
-        wait_virtual(emu, cut + 3 - emu.virtual_time())
+        wait_virtual(emu, cut + 3 - emu.virtual_time())  # back on at after_s + off_s, however late noticed
         assert ph.read1ByteTxRx(port, 1, A["torque_enable"]) == (0, COMM_SUCCESS, 0)
         assert ph.read4ByteTxRx(port, 1, A["profile_velocity"])[0] == 0
         assert ph.read4ByteTxRx(port, 1, A["present_position"])[0] == 7
         assert ph.read1ByteTxRx(port, 1, A["operating_mode"])[0] == ct.OP_EXT_POSITION
         port.closePort()
+
+
+def test_powerloss_noticed_late_still_ends_at_after_s_plus_off_s():
+    # the bus thread notices a fault at its next tick; on a loaded host that can be a second
+    # (virtual) late, and the servo must not stay dark for that second more (CI, 2026-12-18)
+    emu = Emulator(BUS, time_scale=10.0)
+    emu.inject("powerloss:id=1,after_s=1,off_s=3")
+    with emu.lock:
+        emu._tick(0.5)
+        assert emu.servo(1).mute_until == -math.inf  # not yet
+        emu._tick(2.5)  # 1.5 s late
+        s = emu.servo(1)
+        assert (s.mute_until, s.boot_t) == (4.0, 4.0)
+        assert emu.servo(2).mute_until == -math.inf  # id=1 only
+        emu._tick(4.0)
+        assert not s.torque and s.t == 4.0
 
 
 def test_stuck_joint_builds_a_following_error():
