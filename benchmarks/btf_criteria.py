@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -101,11 +102,12 @@ def heldout_materials(crop=24, n_views=None):
 
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
-               save_to=None, pretrained=None, baseline=None, refine_steps=0, log=print):
+               save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, log=print):
     """Criterion 2. ``pretrained``: a saved unified model (unified.pt) instead of training one;
     ``baseline``: an earlier criteria.json whose per-material figures (same ``neural_steps``)
     stand in for refitting them; ``refine_steps``: also the RMS with the encoder's latents
-    refined on the input angles (``UnifiedBTF.encode``), at 20 % and all of them."""
+    refined on the input angles (``UnifiedBTF.encode``), at 20 % and all of them;
+    ``unified_set``: further UnifiedConfig fields, e.g. {"permute_rgb": False}."""
     import yaml
 
     from pipeline.btf import dataset as D
@@ -137,7 +139,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         info = {"train_time_s": None, "cpu_time_s": None}
     else:
         net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
-                                           fraction_law=fraction_law, min_fraction=min_fraction))
+                                           fraction_law=fraction_law, min_fraction=min_fraction, **(unified_set or {})))
         info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
     if save_to is not None:
         from pipeline.btf.fit import save_unified
@@ -148,7 +150,8 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
            "unified_loss": unified_loss, "materials_per_step": materials_per_step,
            "fraction_law": fraction_law, "min_fraction": min_fraction, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "pretrained": str(pretrained) if pretrained else None,
-           "baseline": str(baseline) if baseline else None, "refine_steps": refine_steps, "materials": {}}
+           "baseline": str(baseline) if baseline else None, "refine_steps": refine_steps,
+           "unified_config": asdict(net.config), "materials": {}}
     for m in held:
         curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed, repeats=repeats)
         if m.name in base_rows:
@@ -237,6 +240,29 @@ def plot_convergence(c, path):
     _save_figure(fig, path)
 
 
+def _config_fields(items):
+    """['permute_rgb=false', 'm=800'] -> UnifiedConfig fields, typed as the field's default."""
+    from pipeline.btf.unified import UnifiedConfig
+
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in UnifiedConfig.__dataclass_fields__:
+            raise SystemExit(f"--unified-set {item!r}: expected FIELD=VALUE with FIELD one of "
+                             f"{', '.join(UnifiedConfig.__dataclass_fields__)}")
+        default = getattr(UnifiedConfig, key)
+        try:
+            if isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                out[key] = text.lower() in ("true", "1")
+            else:
+                out[key] = type(default)(text)
+        except ValueError:
+            raise SystemExit(f"--unified-set {item!r}: {text!r} is not a valid {type(default).__name__}") from None
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--part", choices=("1", "2", "all"), default="all")
@@ -258,6 +284,8 @@ def main(argv=None):
     ap.add_argument("--baseline", help="criterion 2: take the per-material figures from this earlier criteria.json")
     ap.add_argument("--refine-steps", type=int, default=0,
                     help="criterion 2: also refine the encoder's latents on the input angles for this many steps")
+    ap.add_argument("--unified-set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="criterion 2: set a further UnifiedConfig field (repeatable), e.g. permute_rgb=false")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
     import torch
@@ -274,6 +302,7 @@ def main(argv=None):
                                        fraction_law=a.fraction_law, min_fraction=a.min_fraction,
                                        dense_views=(40 if a.quick else a.dense_views) or None,
                                        pretrained=a.model, baseline=a.baseline, refine_steps=a.refine_steps,
+                                       unified_set=_config_fields(a.unified_set),
                                        save_to=Path(a.out) / "unified.pt" if a.out else None)
     print()
     if "criterion1" in out:
