@@ -1,0 +1,119 @@
+"""Where the unified model's error comes from: models trained on the default scene's 4 samples
+themselves (the held-out materials of btf_criteria.py part 2), so that no generalisation is
+asked, and their RMS (reflectance units, all 1510 configurations of the thesis pattern, 24 x 24
+texels) printed against the per-material figures.
+
+    .venv/bin/python benchmarks/btf_unified_diag.py free --steps 6000
+    .venv/bin/python benchmarks/btf_unified_diag.py unified --steps 6000 [--set FIELD=VALUE ...]
+
+``free``: chapter 4's decoder (4 x 106 ReLU, latent 32) with a free latent per texel (no
+encoder), Adam lr 2e-3 for the decoder and 1e-2 for the latents, cosine decay, 64 texels and 256
+configurations per step, L2 on the log-whitened values: what the decoder can reach on these
+materials. ``unified``: the unified model (UnifiedConfig, 4 materials per step; ``--set`` as
+btf_criteria.py's ``--unified-set``), encoded from all angles. The gap between the two is what
+the encoder costs. One thread, seeded: the same arguments give the same figures.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+PER_MATERIAL_10000 = {"shantung": 0.0628, "corduroy": 0.00148, "cotton": 0.00115, "leather": 0.00257}
+"""btf_criteria.py part 2's per-material neural(8), 10000 steps (2026-12-18, reproduced to 4 digits)"""
+
+
+def free_latents(materials, steps, latent=32, seed=0, log=print):
+    """Decoder and per-texel latents fitted jointly on ``materials``: {name: RMS}."""
+    import torch
+
+    from pipeline.btf.dataset import LOG_EPS, stereo_pairs
+    from pipeline.btf.neural import DECODER_HIDDEN, DECODER_WIDTH, make_decoder, set_determinism
+    from pipeline.btf.unified import whiten_subset
+
+    set_determinism(seed)
+    d = torch.from_numpy(stereo_pairs(materials[0].light, materials[0].view))
+    ys, stats = [], []
+    for m in materials:
+        lg = np.log(np.maximum(m.values, 0) + LOG_EPS).astype(np.float32)
+        mu, sd = whiten_subset(lg, np.arange(len(lg)))
+        ys.append(np.transpose((lg - mu[:, None]) / sd[:, None], (1, 0, 2)))
+        stats.append((mu, sd))
+    y = torch.from_numpy(np.ascontiguousarray(np.concatenate(ys)))  # (T, P, 3)
+    n_tex, n_conf = y.shape[:2]
+    dec = make_decoder(latent, DECODER_WIDTH, DECODER_HIDDEN)
+    gen = torch.Generator().manual_seed(seed)
+    z = torch.nn.Parameter(torch.randn(n_tex, latent, generator=gen) * 0.01)
+    opt = torch.optim.Adam([{"params": dec.parameters(), "lr": 2e-3}, {"params": [z], "lr": 1e-2}])
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)) * 0.97 + 0.03)
+    for s in range(steps):
+        b = torch.randperm(n_tex, generator=gen)[:64]
+        a = torch.randperm(n_conf, generator=gen)[:256]
+        pred = dec(torch.cat([z[b][:, None].expand(-1, len(a), -1), d[a][None].expand(len(b), -1, -1)], -1))
+        loss = torch.mean((pred - y[b][:, a]) ** 2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if log and s % 1000 == 0:
+            log(f"  step {s}: loss {loss.item():.5f}")
+    out, off = {}, 0
+    with torch.no_grad():
+        for m, (mu, sd) in zip(materials, stats):
+            n = m.values.shape[1]
+            yy = dec(torch.cat([z[off:off + n][:, None].expand(-1, n_conf, -1), d[None].expand(n, -1, -1)], -1)).numpy()
+            rec = np.exp(np.transpose(yy, (1, 0, 2)) * sd[None, :, None] + mu[None, :, None]) - LOG_EPS
+            out[m.name] = float(np.sqrt(np.mean((rec - m.values) ** 2)))
+            off += n
+    return out
+
+
+def unified(materials, steps, fields, seed=0, log=print):
+    """The unified model trained on ``materials``, each encoded from all its angles: {name: RMS}."""
+    from pipeline.btf import neural as N
+    from pipeline.btf import unified as U
+
+    N.set_determinism(seed)
+    net = U.UnifiedBTF(U.UnifiedConfig(**{"steps": steps, "materials_per_step": len(materials), **fields}))
+    net.fit(materials, seed=seed, log=(lambda s, lv: log(f"  step {s}: loss {lv:.5f}")) if log else None)
+    out = {}
+    for m in materials:
+        z, mu, sd = net.encode(m.values, m.light, m.view)
+        out[m.name] = float(np.sqrt(np.mean((net.reconstruct(z, mu, sd, m.light, m.view) - m.values) ** 2)))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("model", choices=("free", "unified"))
+    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="unified: a UnifiedConfig field (repeatable), e.g. permute_rgb=false")
+    a = ap.parse_args(argv)
+    import torch
+
+    from btf_criteria import _config_fields, heldout_materials
+
+    torch.set_num_threads(1)
+    fields = _config_fields(a.set)
+    if a.model == "free" and fields:
+        raise SystemExit("--set applies to the unified model only")
+    materials = heldout_materials(24)
+    t0 = time.perf_counter()
+    res = free_latents(materials, a.steps) if a.model == "free" else unified(materials, a.steps, fields)
+    print(f"{a.model} {a.steps} steps{' ' + ' '.join(a.set) if a.set else ''}, trained on the 4 samples "
+          f"({time.perf_counter() - t0:.0f} s):")
+    for name, r in res.items():
+        base = PER_MATERIAL_10000.get(name)
+        print(f"  {name:10s} RMS {r:.5f}" + (f"  ({r / base:.2f}x the per-material fit)" if base else ""))
+
+
+if __name__ == "__main__":
+    main()
