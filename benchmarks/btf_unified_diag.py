@@ -35,7 +35,7 @@ def free_latents(materials, steps, latent=32, seed=0, log=print):
     import torch
 
     from pipeline.btf.dataset import LOG_EPS, stereo_pairs
-    from pipeline.btf.neural import DECODER_HIDDEN, DECODER_WIDTH, make_decoder, set_determinism
+    from pipeline.btf.neural import DECODER_HIDDEN, DECODER_WIDTH, decode_torch, make_decoder, set_determinism
     from pipeline.btf.unified import whiten_subset
 
     set_determinism(seed)
@@ -65,13 +65,12 @@ def free_latents(materials, steps, latent=32, seed=0, log=print):
         if log and s % 1000 == 0:
             log(f"  step {s}: loss {loss.item():.5f}")
     out, off = {}, 0
-    with torch.no_grad():
-        for m, (mu, sd) in zip(materials, stats):
-            n = m.values.shape[1]
-            yy = dec(torch.cat([z[off:off + n][:, None].expand(-1, n_conf, -1), d[None].expand(n, -1, -1)], -1)).numpy()
-            rec = np.exp(np.transpose(yy, (1, 0, 2)) * sd[None, :, None] + mu[None, :, None]) - LOG_EPS
-            out[m.name] = float(np.sqrt(np.mean((rec - m.values) ** 2)))
-            off += n
+    for m, (mu, sd) in zip(materials, stats):
+        n = m.values.shape[1]
+        yy = decode_torch(dec, z.detach()[off:off + n].numpy(), m.light, m.view)
+        rec = np.exp(yy * sd[None, :, None] + mu[None, :, None]) - LOG_EPS
+        out[m.name] = float(np.sqrt(np.mean((rec - m.values) ** 2)))
+        off += n
     return out
 
 
@@ -83,11 +82,7 @@ def unified(materials, steps, fields, seed=0, log=print):
     N.set_determinism(seed)
     net = U.UnifiedBTF(U.UnifiedConfig(**{"steps": steps, "materials_per_step": len(materials), **fields}))
     net.fit(materials, seed=seed, log=(lambda s, lv: log(f"  step {s}: loss {lv:.5f}")) if log else None)
-    out = {}
-    for m in materials:
-        z, mu, sd = net.encode(m.values, m.light, m.view)
-        out[m.name] = float(np.sqrt(np.mean((net.reconstruct(z, mu, sd, m.light, m.view) - m.values) ** 2)))
-    return out
+    return {m.name: U.fraction_curve(net, m, (1.0,), seed=seed)[0]["rms"] for m in materials}
 
 
 def main(argv=None):
