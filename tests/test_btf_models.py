@@ -235,9 +235,9 @@ def test_unified_materials_per_step_splits_the_batch(rng):
                                        materials_per_step=3, loss="l2"))
     calls, inner = [], net._step_loss
 
-    def spy(lg, dirs, n_texels, r, warm=False):
+    def spy(lg, dirs, w, n_texels, r, warm=False):
         calls.append((next(i for i, m in enumerate(mats) if np.allclose(np.exp(lg) - net.eps, m.values, atol=1e-5)), n_texels))
-        return inner(lg, dirs, n_texels, r, warm)
+        return inner(lg, dirs, w, n_texels, r, warm)
 
     net._step_loss = spy
     info = net.fit(mats, seed=0)
@@ -253,6 +253,30 @@ def test_unified_materials_per_step_splits_the_batch(rng):
     net.config.materials_per_step = 0
     with pytest.raises(Exception, match="materials_per_step"):
         net.fit(mats)
+
+
+def test_unified_angular_weights_once_per_pattern_per_step(rng):
+    """A step evaluates the angular MLP once per sampling pattern among its materials, at all
+    that pattern's configurations, and each material pools its input subset's rows of it: the
+    same latents as the encoder run on the subset's directions."""
+    same = [_tiny(np.random.default_rng(s)) for s in (1, 2)]
+    other = _tiny(np.random.default_rng(3), n_lights=12)  # another pattern: 72 configurations
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=3, m=16, batch=9, loss_angles=16, mlp_width=32, enc_hidden=32,
+                                       materials_per_step=3))
+    rows = []
+    hook = net.encoder.mlp.register_forward_hook(lambda mod, inp, out: rows.append(len(inp[0])))
+    assert np.isfinite(net.fit(same + [other], seed=0)["loss"])
+    hook.remove()
+    assert sorted(rows) == sorted([60, 72] * 3)  # per step: one evaluation per pattern, all its rows
+    d = torch.from_numpy(D.stereo_pairs(other.light, other.view))
+    x = torch.from_numpy(rng.standard_normal((5, 20, 3)).astype(np.float32))
+    idx = np.sort(rng.choice(len(d), 20, replace=False))
+    with torch.no_grad():
+        a = net.encoder.pool(x, net.encoder.weights(d)[idx])
+        b = net.encoder(d[idx], x)
+    # the same arithmetic up to float32 matmul blocking (latents of order 0.1)
+    assert torch.allclose(a, b, atol=1e-5) and a.abs().max() > 1e-3
 
 
 def test_unified_l2_loss_seeded_and_unknown_loss_named(rng):
@@ -355,13 +379,13 @@ def test_unified_fraction_law(rng, law, median):
     N.set_determinism(0)
     net = U.UnifiedBTF(U.UnifiedConfig(steps=200, m=8, batch=4, loss_angles=8, mlp_width=16, enc_hidden=16,
                                        fraction_law=law))
-    seen, fwd = [], net.encoder.forward
+    seen, pool = [], net.encoder.pool
 
-    def spy(dirs, values):
+    def spy(values, w):
         seen.append(values.shape[1] / data.n_angles)
-        return fwd(dirs, values)
+        return pool(values, w)
 
-    net.encoder.forward = spy
+    net.encoder.pool = spy
     net.fit([data], seed=0)
     assert len(seen) == 200 and min(seen) >= 0.2 - 1 / 60 and max(seen) <= 1.0
     assert abs(np.median(seen) - median) < 0.07

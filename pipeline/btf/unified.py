@@ -98,11 +98,18 @@ def _modules(c: UnifiedConfig):
             self.act = nn.PReLU(3 * c.m)
             self.head = nn.Sequential(nn.Linear(3 * c.m, c.enc_hidden), nn.ReLU(), nn.Linear(c.enc_hidden, c.latent))
 
-        def forward(self, dirs, values):
-            """dirs (n, 4) shared by the batch, values (B, n, 3) whitened -> (B, latent)."""
-            w = self.mlp(dirs).view(-1, 3, c.m)  # (n, 3, m)
+        def weights(self, dirs):
+            """The angular MLP's weights at directions dirs (n, 4): (n, 3, m)."""
+            return self.mlp(dirs).view(-1, 3, c.m)
+
+        def pool(self, values, w):
+            """values (B, n, 3) whitened, w (n, 3, m) their angles' weights -> (B, latent)."""
             feat = torch.einsum("bnc,ncm->bcm", values, w) / values.shape[1]
             return self.head(self.act(feat.reshape(len(values), -1) + self.bias))
+
+        def forward(self, dirs, values):
+            """dirs (n, 4) shared by the batch, values (B, n, 3) whitened -> (B, latent)."""
+            return self.pool(values, self.weights(dirs))
 
     return Encoder(), make_decoder(c.latent, c.width, c.hidden)
 
@@ -145,7 +152,14 @@ class UnifiedBTF:
             raise RigTwinError(f"unified model: min_fraction ({c.min_fraction}) must be in (0, 1]")
         rng = np.random.default_rng([seed, 5])
         logs = [np.log(np.maximum(m.values, 0) + self.eps).astype(np.float32) for m in materials]
-        dirs = [torch.from_numpy(stereo_pairs(m.light, m.view)) for m in materials]
+        dirs, pattern = [], []  # pattern[k]: index into dirs of material k's configurations
+        for m in materials:
+            d = stereo_pairs(m.light, m.view)
+            j = next((i for i, e in enumerate(dirs) if e.shape == d.shape and np.array_equal(e.numpy(), d)), None)
+            if j is None:
+                j = len(dirs)
+                dirs.append(torch.from_numpy(d))
+            pattern.append(j)
         params = list(self.encoder.parameters()) + list(self.decoder.parameters())
         opt = torch.optim.Adam(params, lr=c.lr)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, c.steps) / c.steps)) * 0.97 + 0.03)
@@ -161,7 +175,12 @@ class UnifiedBTF:
         for step in range(c.steps):
             ks = rng.choice(len(materials), size=n_mat, replace=False) if n_mat > 1 else [int(rng.integers(len(materials)))]
             warm = step < int(round(c.warmup * c.steps))
-            loss = sum(self._step_loss(logs[k], dirs[k], nb, rng, warm) * nb for k, nb in zip(ks, per)) / sum(per)
+            # the angular MLP once per sampling pattern in the step, at all its configurations
+            # (materials on one pattern share it; 8 materials on the 1510-configuration thesis
+            # pattern: 100 steps in 11.0-11.7 s against 14.9-15.8 s with one MLP run per material)
+            w = {j: self.encoder.weights(dirs[j]) for j in sorted({pattern[k] for k in ks})}
+            loss = sum(self._step_loss(logs[k], dirs[pattern[k]], w[pattern[k]], nb, rng, warm) * nb
+                       for k, nb in zip(ks, per)) / sum(per)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -179,10 +198,11 @@ class UnifiedBTF:
         return {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
                 "steps": c.steps}
 
-    def _step_loss(self, lg, dirs, n_texels, rng, warm=False):
+    def _step_loss(self, lg, dirs, w, n_texels, rng, warm=False):
         """One material's share of a step: ``n_texels`` random texels of its log values lg
         (P, T, 3), a random 20-100 % of its angles in, the loss on ``loss_angles`` of them
-        (``warm``: the plain L2, for weighted_l2's warm-up)."""
+        (``warm``: the plain L2, for weighted_l2's warm-up); dirs (P, 4) its configurations and
+        w (P, 3, m) the angular MLP's weights at them."""
         torch = _torch()
         c = self.config
         P, T, _ = lg.shape
@@ -197,7 +217,7 @@ class UnifiedBTF:
         mu, sd = whiten_subset(x, inp)
         xin = torch.from_numpy(np.ascontiguousarray(np.transpose((x[inp] - mu[:, None]) / sd[:, None], (1, 0, 2))))
         tgt = torch.from_numpy(np.ascontiguousarray(np.transpose((x[out] - mu[:, None]) / sd[:, None], (1, 0, 2))))
-        z = self.encoder(dirs[inp], xin)
+        z = self.encoder.pool(xin, w[inp])
         d = dirs[out]
         pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
         if c.loss == "l1":
