@@ -100,6 +100,24 @@ def heldout_materials(crop=24, n_views=None):
     return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
 
 
+def training_materials(n_per_kind=12, crop=24, seed=0):
+    """Criterion 2's training truth: ``n_per_kind`` seeded variants per material kind
+    (pipeline.btf.study.material_variants) at the thesis pattern, the centred ``crop`` texels."""
+    import yaml
+
+    from pipeline.btf import dataset as D
+    from pipeline.btf.study import _material_scene, material_variants
+    from pipeline.btf.truth import crop_window
+    from twin.rig import DEFAULT_RIG, load_rig
+    from twin.sampling import make_pattern
+
+    rig = load_rig(DEFAULT_RIG)
+    base = yaml.safe_load(SCENE.read_text())
+    L, V = D.pattern_configurations(make_pattern("thesis"), rig)
+    return [D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
+                         name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
+
+
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
                save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, log=print):
@@ -108,24 +126,18 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     stand in for refitting them; ``refine_steps``: also the RMS with the encoder's latents
     refined on the input angles (``UnifiedBTF.encode``), at 20 % and all of them;
     ``unified_set``: further UnifiedConfig fields, e.g. {"permute_rgb": False}."""
-    import yaml
-
     from pipeline.btf import dataset as D
     from pipeline.btf import neural as N
     from pipeline.btf import unified as U
-    from pipeline.btf.study import _material_scene, material_variants
-    from pipeline.btf.truth import crop_window
+    from pipeline.btf.study import material_variants
     from twin.rig import DEFAULT_RIG, load_rig
     from twin.sampling import make_pattern
 
     t0 = time.perf_counter()
     rig = load_rig(DEFAULT_RIG)
-    base = yaml.safe_load(SCENE.read_text())
     L, V = D.pattern_configurations(make_pattern("thesis"), rig)
     variants = material_variants(n_per_kind, seed)
-    train = [] if pretrained else [  # a pretrained model needs no training truth
-        D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
-                     name=s["name"]) for j, s in enumerate(variants)]
+    train = [] if pretrained else training_materials(n_per_kind, crop, seed)  # a pretrained model needs none
     held = heldout_materials(crop)
     base_rows = _baseline_rows(baseline, neural_steps) if baseline else {}
     N.set_determinism(seed)

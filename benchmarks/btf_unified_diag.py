@@ -5,13 +5,17 @@ texels) printed against the per-material figures.
 
     .venv/bin/python benchmarks/btf_unified_diag.py free --steps 6000
     .venv/bin/python benchmarks/btf_unified_diag.py unified --steps 6000 [--set FIELD=VALUE ...]
+    .venv/bin/python benchmarks/btf_unified_diag.py autodecoder --steps 12000 [--variants 12 --texels 96]
 
 ``free``: chapter 4's decoder (4 x 106 ReLU, latent 32) with a free latent per texel (no
 encoder), Adam lr 2e-3 for the decoder and 1e-2 for the latents, cosine decay, 64 texels and 256
 configurations per step, L2 on the log-whitened values: what the decoder can reach on these
 materials. ``unified``: the unified model (UnifiedConfig, 4 materials per step; ``--set`` as
 btf_criteria.py's ``--unified-set``), encoded from all angles. The gap between the two is what
-the encoder costs. One thread, seeded: the same arguments give the same figures.
+the encoder costs. ``autodecoder``: the ``free`` decoder trained instead on criterion 2's
+training variants (``--texels`` of each), then the 4 held-out samples' latents fitted through it
+(from all angles and from 20 %): what a decoder trained on the variants allows, before any
+encoder. One thread, seeded: the same arguments give the same figures.
 """
 from __future__ import annotations
 
@@ -30,23 +34,33 @@ PER_MATERIAL_10000 = {"shantung": 0.0628, "corduroy": 0.00148, "cotton": 0.00115
 """btf_criteria.py part 2's per-material neural(8), 10000 steps (2026-12-18, reproduced to 4 digits)"""
 
 
-def free_latents(materials, steps, latent=32, seed=0, log=print):
-    """Decoder and per-texel latents fitted jointly on ``materials``: {name: RMS}."""
-    import torch
-
-    from pipeline.btf.dataset import LOG_EPS, stereo_pairs
-    from pipeline.btf.neural import DECODER_HIDDEN, DECODER_WIDTH, decode_torch, make_decoder, set_determinism
+def _whitened(m):
+    """BTFData m as log-whitened (T, P, 3) float32 with its (mean, std) over all configurations."""
+    from pipeline.btf.dataset import LOG_EPS
     from pipeline.btf.unified import whiten_subset
 
+    lg = np.log(np.maximum(m.values, 0) + LOG_EPS).astype(np.float32)
+    mu, sd = whiten_subset(lg, np.arange(len(lg)))
+    return np.ascontiguousarray(np.transpose((lg - mu[:, None]) / sd[:, None], (1, 0, 2))), mu, sd
+
+
+def _rms(dec, z, mu, sd, m):
+    from pipeline.btf.dataset import LOG_EPS
+    from pipeline.btf.neural import decode_torch
+
+    rec = np.exp(decode_torch(dec, z, m.light, m.view) * sd[None, :, None] + mu[None, :, None]) - LOG_EPS
+    return float(np.sqrt(np.mean((rec - m.values) ** 2)))
+
+
+def train_free(y, d, steps, latent=32, seed=0, log=print):
+    """Chapter 4's decoder and a free latent per texel fitted jointly to log-whitened texels y
+    (T, P, 3) at directions d (P, 4): (decoder, latents (T, latent) tensor)."""
+    import torch
+
+    from pipeline.btf.neural import DECODER_HIDDEN, DECODER_WIDTH, make_decoder, set_determinism
+
     set_determinism(seed)
-    d = torch.from_numpy(stereo_pairs(materials[0].light, materials[0].view))
-    ys, stats = [], []
-    for m in materials:
-        lg = np.log(np.maximum(m.values, 0) + LOG_EPS).astype(np.float32)
-        mu, sd = whiten_subset(lg, np.arange(len(lg)))
-        ys.append(np.transpose((lg - mu[:, None]) / sd[:, None], (1, 0, 2)))
-        stats.append((mu, sd))
-    y = torch.from_numpy(np.ascontiguousarray(np.concatenate(ys)))  # (T, P, 3)
+    y = torch.from_numpy(y)
     n_tex, n_conf = y.shape[:2]
     dec = make_decoder(latent, DECODER_WIDTH, DECODER_HIDDEN)
     gen = torch.Generator().manual_seed(seed)
@@ -64,13 +78,59 @@ def free_latents(materials, steps, latent=32, seed=0, log=print):
         sched.step()
         if log and s % 1000 == 0:
             log(f"  step {s}: loss {loss.item():.5f}")
+    return dec, z.detach()
+
+
+def free_latents(materials, steps, latent=32, seed=0, log=print):
+    """Decoder and per-texel latents fitted jointly on ``materials``: {name: RMS}."""
+    import torch
+
+    from pipeline.btf.dataset import stereo_pairs
+
+    d = torch.from_numpy(stereo_pairs(materials[0].light, materials[0].view))
+    prep = [_whitened(m) for m in materials]
+    dec, z = train_free(np.concatenate([y for y, _, _ in prep]), d, steps, latent, seed, log)
     out, off = {}, 0
-    for m, (mu, sd) in zip(materials, stats):
+    for m, (_, mu, sd) in zip(materials, prep):
         n = m.values.shape[1]
-        yy = decode_torch(dec, z.detach()[off:off + n].numpy(), m.light, m.view)
-        rec = np.exp(yy * sd[None, :, None] + mu[None, :, None]) - LOG_EPS
-        out[m.name] = float(np.sqrt(np.mean((rec - m.values) ** 2)))
+        out[m.name] = _rms(dec, z[off:off + n].numpy(), mu, sd, m)
         off += n
+    return out
+
+
+def auto_decoder(materials, steps, n_per_kind=12, texels=96, fit_steps=300, seed=0, log=print):
+    """The free-latent decoder trained on criterion 2's training variants (``texels`` seeded
+    random texels of each), then each held-out material's latents fitted through the frozen
+    decoder (``fit_steps`` of 128 configurations, from the training latents' mean), from all
+    its configurations and from a seeded 20 % (whitened with that subset's statistics, as an
+    encoder would): {name: (RMS from all, RMS from 20 %)}. What a decoder trained on the
+    variants allows, whatever the encoder."""
+    import torch
+
+    from btf_criteria import training_materials
+    from pipeline.btf.dataset import LOG_EPS, stereo_pairs
+    from pipeline.btf.unified import fit_latents, whiten_subset
+
+    rng = np.random.default_rng([seed, 17])
+    train = training_materials(n_per_kind, seed=seed)
+    d = torch.from_numpy(stereo_pairs(train[0].light, train[0].view))
+    ys = []
+    for m in train:
+        y = _whitened(m)[0]
+        ys.append(y[np.sort(rng.choice(len(y), min(texels, len(y)), replace=False))])
+    dec, z = train_free(np.concatenate(ys), d, steps, seed=seed, log=log)
+    z0 = z.mean(0)
+    out = {}
+    for m in materials:
+        lg = np.log(np.maximum(m.values, 0) + LOG_EPS).astype(np.float32)
+        row = []
+        for idx in (np.arange(m.n_angles), np.sort(rng.choice(m.n_angles, int(round(0.2 * m.n_angles)), replace=False))):
+            mu, sd = whiten_subset(lg, idx)
+            x = torch.from_numpy(np.ascontiguousarray(np.transpose((lg[idx] - mu[:, None]) / sd[:, None], (1, 0, 2))))
+            zz = fit_latents(dec, z0[None].repeat(m.n_texels, 1), torch.from_numpy(stereo_pairs(m.light[idx], m.view[idx])),
+                             x, fit_steps, 128, torch.Generator().manual_seed(seed))
+            row.append(_rms(dec, zz.numpy(), mu, sd, m))
+        out[m.name] = tuple(row)
     return out
 
 
@@ -87,10 +147,13 @@ def unified(materials, steps, fields, seed=0, log=print):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("model", choices=("free", "unified"))
+    ap.add_argument("model", choices=("free", "unified", "autodecoder"))
     ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="unified: a UnifiedConfig field (repeatable), e.g. permute_rgb=false")
+    ap.add_argument("--variants", type=int, default=12, help="autodecoder: training variants per material kind")
+    ap.add_argument("--texels", type=int, default=96, help="autodecoder: texels of each training variant")
+    ap.add_argument("--fit-steps", type=int, default=300, help="autodecoder: steps of each held-out latent fit")
     a = ap.parse_args(argv)
     import torch
 
@@ -98,10 +161,19 @@ def main(argv=None):
 
     torch.set_num_threads(1)
     fields = _config_fields(a.set)
-    if a.model == "free" and fields:
+    if a.model != "unified" and fields:
         raise SystemExit("--set applies to the unified model only")
     materials = heldout_materials(24)
     t0 = time.perf_counter()
+    if a.model == "autodecoder":
+        res = auto_decoder(materials, a.steps, a.variants, a.texels, a.fit_steps)
+        print(f"autodecoder {a.steps} steps on {4 * a.variants} variants x {a.texels} texels, held-out latents fitted "
+              f"({time.perf_counter() - t0:.0f} s):")
+        for name, (r, r20) in res.items():
+            base = PER_MATERIAL_10000.get(name)
+            print(f"  {name:10s} RMS {r:.5f}" + (f" ({r / base:.2f}x the per-material fit)" if base else "")
+                  + f", from 20 %: {r20:.5f} ({r20 / r:.3f}x)")
+        return
     res = free_latents(materials, a.steps) if a.model == "free" else unified(materials, a.steps, fields)
     print(f"{a.model} {a.steps} steps{' ' + ' '.join(a.set) if a.set else ''}, trained on the 4 samples "
           f"({time.perf_counter() - t0:.0f} s):")

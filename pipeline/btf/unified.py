@@ -260,35 +260,9 @@ class UnifiedBTF:
                 if self.config.loss == "weighted_l2":  # the training loss's weights, ((x + eps) s)^2
                     w = sensitivity(lg[:, sl], sd[sl], 2)
                     w = (self.config.blend + w / torch.mean(w)) / (1 + self.config.blend)
-                z = self._refine(z, d, x, refine_steps, refine_angles, gen, w)
+                z = fit_latents(self.decoder, z, d, x, refine_steps, refine_angles, gen, w)
             out.append(z.numpy())
         return np.concatenate(out).astype(np.float32), mu.astype(np.float32), sd.astype(np.float32)
-
-    def _refine(self, z, d, x, steps, n_angles, gen, w=None):
-        """Latents z (B, k) fitted to whitened samples x (B, n, 3) at directions d (n, 4),
-        the squared errors weighted by w (B, n, 3) when given."""
-        torch = _torch()
-        frozen = [p for p in self.decoder.parameters() if p.requires_grad]
-        for p in frozen:
-            p.requires_grad_(False)
-        try:
-            z = z.clone().requires_grad_(True)
-            opt = torch.optim.Adam([z], lr=1e-2)
-            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)) * 0.97 + 0.03)
-            k = min(n_angles, len(d))
-            for _ in range(steps):
-                idx = torch.randperm(len(d), generator=gen)[:k]
-                pred = self.decoder(torch.cat([z[:, None, :].expand(-1, k, -1), d[idx][None].expand(len(z), -1, -1)], -1))
-                e2 = (pred - x[:, idx]) ** 2
-                loss = torch.mean(e2 if w is None else w[:, idx] * e2)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                sched.step()
-            return z.detach()
-        finally:
-            for p in frozen:
-                p.requires_grad_(True)
 
     def decode(self, latents, light, view) -> np.ndarray:
         from .neural import decode_torch
@@ -302,6 +276,35 @@ class UnifiedBTF:
 
     def state(self) -> dict:
         return {"config": asdict(self.config)}
+
+
+def fit_latents(decoder, z, d, x, steps, n_angles, gen, w=None):
+    """Latents z (B, k) (the start) fitted to whitened samples x (B, n, 3) at directions d
+    (n, 4) through the frozen ``decoder``: Adam lr 1e-2 with cosine decay, the (w-weighted, w
+    (B, n, 3) when given) squared error at ``n_angles`` random samples per step (torch
+    Generator ``gen``). The decoder's parameters are left as they were."""
+    torch = _torch()
+    frozen = [p for p in decoder.parameters() if p.requires_grad]
+    for p in frozen:
+        p.requires_grad_(False)
+    try:
+        z = z.clone().requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=1e-2)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * s / steps)) * 0.97 + 0.03)
+        k = min(n_angles, len(d))
+        for _ in range(steps):
+            idx = torch.randperm(len(d), generator=gen)[:k]
+            pred = decoder(torch.cat([z[:, None, :].expand(-1, k, -1), d[idx][None].expand(len(z), -1, -1)], -1))
+            e2 = (pred - x[:, idx]) ** 2
+            loss = torch.mean(e2 if w is None else w[:, idx] * e2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+        return z.detach()
+    finally:
+        for p in frozen:
+            p.requires_grad_(True)
 
 
 def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), seed: int = 0,
