@@ -34,14 +34,16 @@ PER_MATERIAL_10000 = {"shantung": 0.0628, "corduroy": 0.00148, "cotton": 0.00115
 """btf_criteria.py part 2's per-material neural(8), 10000 steps (2026-12-18, reproduced to 4 digits)"""
 
 
-def _whitened(m):
-    """BTFData m as log-whitened (T, P, 3) float32 with its (mean, std) over all configurations."""
+def _whitened(m, idx=None):
+    """BTFData m at configurations idx (None: all) as log-whitened (T, n, 3) float32, whitened
+    with the (mean, std) over those configurations, and that (mean, std)."""
     from pipeline.btf.dataset import LOG_EPS
     from pipeline.btf.unified import whiten_subset
 
     lg = np.log(np.maximum(m.values, 0) + LOG_EPS).astype(np.float32)
-    mu, sd = whiten_subset(lg, np.arange(len(lg)))
-    return np.ascontiguousarray(np.transpose((lg - mu[:, None]) / sd[:, None], (1, 0, 2))), mu, sd
+    idx = np.arange(len(lg)) if idx is None else idx
+    mu, sd = whiten_subset(lg, idx)
+    return np.ascontiguousarray(np.transpose((lg[idx] - mu[:, None]) / sd[:, None], (1, 0, 2))), mu, sd
 
 
 def _rms(dec, z, mu, sd, m):
@@ -108,8 +110,8 @@ def auto_decoder(materials, steps, n_per_kind=12, texels=96, fit_steps=300, seed
     import torch
 
     from btf_criteria import training_materials
-    from pipeline.btf.dataset import LOG_EPS, stereo_pairs
-    from pipeline.btf.unified import fit_latents, whiten_subset
+    from pipeline.btf.dataset import stereo_pairs
+    from pipeline.btf.unified import fit_latents
 
     rng = np.random.default_rng([seed, 17])
     train = training_materials(n_per_kind, seed=seed)
@@ -122,13 +124,11 @@ def auto_decoder(materials, steps, n_per_kind=12, texels=96, fit_steps=300, seed
     z0 = z.mean(0)
     out = {}
     for m in materials:
-        lg = np.log(np.maximum(m.values, 0) + LOG_EPS).astype(np.float32)
         row = []
         for idx in (np.arange(m.n_angles), np.sort(rng.choice(m.n_angles, int(round(0.2 * m.n_angles)), replace=False))):
-            mu, sd = whiten_subset(lg, idx)
-            x = torch.from_numpy(np.ascontiguousarray(np.transpose((lg[idx] - mu[:, None]) / sd[:, None], (1, 0, 2))))
+            x, mu, sd = _whitened(m, idx)
             zz = fit_latents(dec, z0[None].repeat(m.n_texels, 1), torch.from_numpy(stereo_pairs(m.light[idx], m.view[idx])),
-                             x, fit_steps, 128, torch.Generator().manual_seed(seed))
+                             torch.from_numpy(x), fit_steps, 128, torch.Generator().manual_seed(seed))
             row.append(_rms(dec, zz.numpy(), mu, sd, m))
         out[m.name] = tuple(row)
     return out
