@@ -24,7 +24,8 @@ pattern and on a dense one (--dense-views 151: 19457 configurations, 5 min): abo
 Earlier README rows: --neural-steps 2000, --unified-steps 8000, --variants 6,
 --materials-per-step 1, --unified-loss l1 or weighted; tried: --fraction-law loguniform with
 --min-fraction 0.2 or 0.1; --unified-loss weighted_l2 (worse: corduroy 0.0099 against 0.0074).
---model DIR/unified.pt evaluates a saved model instead of training one, --baseline
+--model DIR/unified.pt evaluates a saved model instead of training one, --init DIR/unified.pt
+trains on from a saved model's weights (--unified-steps more, a new cosine cycle), --baseline
 DIR/criteria.json takes the per-material figures of an earlier run (same --neural-steps), and
 --refine-steps N adds the RMS with the latents refined on the input angles (about 25 min more
 for the 4 materials at 300 steps). --quick runs 300 steps to check the script.
@@ -34,7 +35,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -121,8 +122,10 @@ def training_materials(n_per_kind=12, crop=24, seed=0):
 
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
-               save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, log=print):
+               save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, init=None, log=print):
     """Criterion 2. ``pretrained``: a saved unified model (unified.pt) instead of training one;
+    ``init``: a saved unified model whose weights this run's training (``steps`` more, a new
+    cosine cycle, this run's settings) starts from;
     ``baseline``: an earlier criteria.json whose per-material figures (same ``neural_steps``)
     stand in for refitting them; ``refine_steps``: also the RMS with the encoder's latents
     refined on the input angles (``UnifiedBTF.encode``), at 20 % and all of them;
@@ -135,6 +138,9 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     from twin.sampling import make_pattern
 
     t0 = time.perf_counter()
+    cfg = U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
+                          fraction_law=fraction_law, min_fraction=min_fraction, **(unified_set or {}))
+    start = continued(init, cfg, unified_set) if init else None  # its errors before any loading
     rig = load_rig(DEFAULT_RIG)
     L, V = D.pattern_configurations(make_pattern("thesis"), rig)
     variants = material_variants(n_per_kind, seed)
@@ -151,8 +157,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
             c.steps, c.loss, c.materials_per_step, c.fraction_law, c.min_fraction)
         info = {"train_time_s": None, "cpu_time_s": None}
     else:
-        net = U.UnifiedBTF(U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
-                                           fraction_law=fraction_law, min_fraction=min_fraction, **(unified_set or {})))
+        net = start[0] if init else U.UnifiedBTF(cfg)
         info = net.fit(train, seed=seed, log=(lambda s, lv: log(f"  unified step {s}: loss {lv:.4f}")) if log else None)
     if save_to is not None:
         from pipeline.btf.fit import save_unified
@@ -164,6 +169,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
            "fraction_law": fraction_law, "min_fraction": min_fraction, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "pretrained": str(pretrained) if pretrained else None,
            "baseline": str(baseline) if baseline else None, "refine_steps": refine_steps,
+           "init": str(init) if init else None, "init_steps": start[1] if init else None,
            "unified_config": asdict(net.config), "materials": {}}
     for m in held:
         curve = U.fraction_curve(net, m, (0.05, 0.1, 0.2, 0.5, 1.0), seed=seed, repeats=repeats)
@@ -208,6 +214,23 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         res.update({"max_refined_ratio": max(rr), "max_refined_ratio_20_to_100": max(rcv),
                     "met_refined": max(rr) <= 2.0 and max(rcv) <= CONVERGED})
     return res
+
+
+def continued(path, cfg, unified_set=None):
+    """The saved unified model at ``path`` set to train on with config ``cfg`` (its network's
+    shape kept; a shape field in ``unified_set`` that differs from the saved one is an error):
+    (model, the saved model's steps)."""
+    from pipeline.btf.fit import load_unified
+
+    net = load_unified(path)
+    shape = ("latent", "m", "mlp_width", "mlp_hidden", "enc_hidden", "width", "hidden")
+    bad = [f"{k} {getattr(cfg, k)} (saved: {getattr(net.config, k)})" for k in shape
+           if k in (unified_set or {}) and getattr(cfg, k) != getattr(net.config, k)]
+    if bad:
+        raise SystemExit(f"--init {path}: cannot change the network's shape: {', '.join(bad)}")
+    saved = net.config.steps
+    net.config = replace(cfg, **{k: getattr(net.config, k) for k in shape})
+    return net, saved
 
 
 def _baseline_rows(path, neural_steps):
@@ -294,6 +317,8 @@ def main(argv=None):
     ap.add_argument("--dense-views", type=int, default=151,
                     help="criterion 2: also the fraction curve at a thesis pattern of this many views and lights (0: no)")
     ap.add_argument("--model", help="criterion 2: evaluate this saved unified model (unified.pt) instead of training one")
+    ap.add_argument("--init", help="criterion 2: start the unified training from this saved model's weights "
+                    "(--unified-steps more, a new cosine cycle, this run's settings)")
     ap.add_argument("--baseline", help="criterion 2: take the per-material figures from this earlier criteria.json")
     ap.add_argument("--refine-steps", type=int, default=0,
                     help="criterion 2: also refine the encoder's latents on the input angles for this many steps")
@@ -301,6 +326,8 @@ def main(argv=None):
                     help="criterion 2: set a further UnifiedConfig field (repeatable), e.g. permute_rgb=false")
     ap.add_argument("--out", help="write criteria.json here")
     a = ap.parse_args(argv)
+    if a.init and a.model:
+        raise SystemExit("--init trains from a saved model, --model evaluates one without training: give one")
     import torch
 
     torch.set_num_threads(1)
@@ -314,7 +341,7 @@ def main(argv=None):
                                        unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
                                        fraction_law=a.fraction_law, min_fraction=a.min_fraction,
                                        dense_views=(40 if a.quick else a.dense_views) or None,
-                                       pretrained=a.model, baseline=a.baseline, refine_steps=a.refine_steps,
+                                       pretrained=a.model, baseline=a.baseline, init=a.init, refine_steps=a.refine_steps,
                                        unified_set=_config_fields(a.unified_set),
                                        save_to=Path(a.out) / "unified.pt" if a.out else None)
     print()

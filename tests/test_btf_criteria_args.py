@@ -23,3 +23,27 @@ def test_unified_set_types_fields_as_their_defaults():
 def test_unified_set_names_the_bad_item(item, message):
     with pytest.raises(SystemExit, match=message):
         btf_criteria._config_fields([item])
+
+
+def test_init_continues_the_saved_weights_with_this_runs_settings(tmp_path):
+    import torch
+
+    from pipeline.btf.fit import save_unified
+    from pipeline.btf.unified import UnifiedBTF, UnifiedConfig
+
+    saved = UnifiedBTF(UnifiedConfig(m=8, mlp_width=16, enc_hidden=16, steps=7, lr=2e-3))
+    save_unified(saved, tmp_path / "unified.pt")
+    cfg = UnifiedConfig(steps=50, lr=1e-3, loss="weighted_l2")  # the default shape: m 128, widths 128
+    net, n = btf_criteria.continued(tmp_path / "unified.pt", cfg)
+    assert n == 7
+    assert (net.config.steps, net.config.lr, net.config.loss) == (50, 1e-3, "weighted_l2")
+    assert (net.config.m, net.config.mlp_width, net.config.enc_hidden) == (8, 16, 16)  # the saved shape
+    for a, b in zip(net.encoder.state_dict().values(), saved.encoder.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(SystemExit, match=r"cannot change the network's shape: m 128 \(saved: 8\)"):
+        btf_criteria.continued(tmp_path / "unified.pt", cfg, {"m": 128})
+
+
+def test_init_and_model_together_refused():
+    with pytest.raises(SystemExit, match="--init trains from a saved model, --model evaluates"):
+        btf_criteria.main(["--part", "2", "--init", "a.pt", "--model", "b.pt"])
