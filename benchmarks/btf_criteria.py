@@ -133,6 +133,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     from pipeline.btf import dataset as D
     from pipeline.btf import neural as N
     from pipeline.btf import unified as U
+    from pipeline.btf.fit import error_by_view
     from pipeline.btf.study import material_variants
     from twin.rig import DEFAULT_RIG, load_rig
     from twin.sampling import make_pattern
@@ -183,7 +184,9 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         row = res["materials"][m.name] = {
             "unified32": at[1.0], "unified32_at_20pct": at[0.2], "neural8": r_per, "pca8": r_pca,
             "ratio": at[1.0] / r_per, "ratio_20_to_100": at[0.2] / at[1.0], "neural8_train_time_s": t_per, "curve": curve,
-            "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats)}
+            "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats),
+            "error_by_view": error_by_view(net.reconstruct(*net.encode(m.values, m.light, m.view), m.light, m.view),
+                                           m.values, m.view)}
         if refine_steps:
             t1 = time.perf_counter()
             rc = U.fraction_curve(net, m, (0.2, 1.0), seed=seed, repeats=repeats, refine_steps=refine_steps)
@@ -368,6 +371,12 @@ def main(argv=None):
         train_s = "pretrained" if c["unified_train_time_s"] is None else f"{c['unified_train_time_s']:.0f} s wall"
         print(f"  max ratio {c['max_ratio']:.2f} (target <= 2), max 20%/100% {c['max_ratio_20_to_100']:.3f} (target <= "
               f"{CONVERGED}) -> {'MET' if c['met'] else 'NOT MET'}; unified train {train_s}")
+        for n, v in c["materials"].items():
+            if "error_by_view" in v:
+                e = v["error_by_view"]
+                print(f"  {n} RMS by view angle from the zenith: " + ", ".join(
+                    f"{b['theta_deg'][0]}-{b['theta_deg'][1]} {b['rms']:.4f}" for b in e["bands"])
+                    + f"; the worst {e['top']:.0%} of the configurations hold {e['top_share']:.0%} of the squared error")
         if c["refine_steps"]:
             print(f"  latents refined ({c['refine_steps']} steps): " + ", ".join(
                 f"{n} {v['unified32_refined']:.4f} ({v['refined_ratio']:.2f}x, 20%/100% {v['refined_ratio_20_to_100']:.3f})"

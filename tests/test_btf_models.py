@@ -393,3 +393,21 @@ def test_unified_fraction_law(rng, law, median):
         U.UnifiedBTF(U.UnifiedConfig(steps=1, fraction_law="beta")).fit([data])
     with pytest.raises(Exception, match=r"min_fraction \(0.0\) must be in \(0, 1\]"):
         U.UnifiedBTF(U.UnifiedConfig(steps=1, min_fraction=0.0)).fit([data])
+
+
+def test_error_by_view_bands_and_top_share():
+    from pipeline.btf.fit import error_by_view
+
+    theta = np.radians([0, 10, 20, 50, 80, 90, 85, 40, 30, 70])
+    view = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], 1)
+    truth = np.zeros((10, 2, 3))
+    rec = truth.copy()
+    rec[4] = 2.0  # one configuration (view 80 deg) wrong by 2 everywhere
+    rec[1] = 0.5  # and a smaller error at 10 deg
+    e = error_by_view(rec, truth, view, edges_deg=(0, 45, 90), top=0.1)
+    assert [b["theta_deg"] for b in e["bands"]] == [[0, 45], [45, 90]]
+    assert [b["n"] for b in e["bands"]] == [5, 5]  # 0, 10, 20, 40, 30 | 50, 80, 90 (last band closed), 85, 70
+    np.testing.assert_allclose([b["rms"] for b in e["bands"]], [np.sqrt(0.25 / 5), np.sqrt(4 / 5)])
+    np.testing.assert_allclose(e["top_share"], 4 / 4.25)  # the worst configuration of 10
+    # edges short of 90 deg: the views above 60 deg fall in no band
+    assert [b["n"] for b in error_by_view(rec, truth, view, edges_deg=(0, 5, 45, 60))["bands"]] == [1, 4, 1]

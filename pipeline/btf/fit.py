@@ -24,6 +24,22 @@ def rms(a, b) -> float:
     return float(np.sqrt(np.mean((np.asarray(a, np.float64) - b) ** 2)))
 
 
+def error_by_view(rec, truth, view, edges_deg=(0, 15, 30, 45, 60, 75, 90), top: float = 0.1) -> dict:
+    """Where a reconstruction's error lies in angle: rec and truth (P, T, 3) at P configurations
+    with view directions ``view`` (P, 3). RMS per view-elevation-from-zenith band [lo, hi)
+    degrees (the last band includes hi; empty bands left out) and ``top_share``: the share of
+    the squared error in the worst ``top`` fraction of the configurations."""
+    e2 = np.mean((np.asarray(rec, np.float64) - truth) ** 2, axis=(1, 2))
+    theta = np.degrees(np.arccos(np.clip(np.asarray(view)[:, 2], -1.0, 1.0)))
+    bands = []
+    for i, (lo, hi) in enumerate(zip(edges_deg[:-1], edges_deg[1:])):
+        sel = (theta >= lo) & ((theta < hi) | ((theta == hi) & (i == len(edges_deg) - 2)))
+        if sel.any():
+            bands.append({"theta_deg": [lo, hi], "n": int(sel.sum()), "rms": float(np.sqrt(e2[sel].mean()))})
+    k = max(1, int(round(top * len(e2))))
+    return {"bands": bands, "top": top, "top_share": float(np.sort(e2)[::-1][:k].sum() / max(e2.sum(), 1e-300))}
+
+
 def _pca_entry(y_train, wh, train, test, W, k, crop):
     t0, c0 = time.perf_counter(), time.process_time()
     m = PC.fit_pca(y_train[:, crop], k)
