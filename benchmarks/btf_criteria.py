@@ -18,7 +18,7 @@ The defaults are the runs reported for issue 6. Part 1: 10000 steps, 578 s CPU o
 18 min wall on a loaded 2-core machine, neural / PCA(8) 0.46 (6000 steps: 408 s CPU, 0.69).
 Part 2: 48 training variants (12 per kind), unified 12000 steps with L2 and 8 materials per
 step (27-40 min on one thread before the angular MLP ran once per step; 36000 steps took
-82 min on a loaded machine), per-material 10000 steps (13 min a material; the 2000 steps of
+82 min on a loaded machine; --init with 36000 more steps from that model, 77 min), per-material 10000 steps (13 min a material; the 2000 steps of
 the earlier runs gave max ratio 1.92, 10000 steps give 5.0), the fraction curve on the thesis
 pattern and on a dense one (--dense-views 151: 19457 configurations, 5 min): about 1.5 h wall.
 Earlier README rows: --neural-steps 2000, --unified-steps 8000, --variants 6,
