@@ -18,8 +18,9 @@ The defaults are the runs reported for issue 6. Part 1: 10000 steps, 578 s CPU o
 18 min wall on a loaded 2-core machine, neural / PCA(8) 0.46 (6000 steps: 408 s CPU, 0.69).
 Part 2: 48 training variants (12 per kind), unified 12000 steps with L2 and 8 materials per
 step (27-40 min on one thread before the angular MLP ran once per step; 36000 steps took
-82 min on a loaded machine; --init with 36000 more steps from that model, 77 min), per-material 10000 steps (13 min a material; the 2000 steps of
-the earlier runs gave max ratio 1.92, 10000 steps give 5.0), the fraction curve on the thesis
+82 min on a loaded machine; --init with 36000 more steps from that model, 77 min),
+per-material 10000 steps (13 min a material; the 2000 steps of the earlier runs gave max
+ratio 1.92, 10000 steps give 5.0), the fraction curve on the thesis
 pattern and on a dense one (--dense-views 151: 19457 configurations, 5 min): about 1.5 h wall.
 Earlier README rows: --neural-steps 2000, --unified-steps 8000, --variants 6,
 --materials-per-step 1, --unified-loss l1 or weighted; tried: --fraction-law loguniform with
@@ -362,7 +363,8 @@ def main(argv=None):
               f"train {c['neural8']['train_time_s']:.0f} s wall, {c['neural8']['cpu_time_s']:.0f} s CPU")
     if "criterion2" in out:
         c = out["criterion2"]
-        print(f"criterion 2: unified(32) on {c['n_train_materials']} twin variants, {c['unified_steps']} steps (loss "
+        more = f" after the {c['init_steps']} of {c['init']}" if c.get("init") else ""
+        print(f"criterion 2: unified(32) on {c['n_train_materials']} twin variants, {c['unified_steps']} steps{more} (loss "
               f"{c['unified_loss']}, {c['materials_per_step']} materials per step, fraction {c['fraction_law']} from {c['min_fraction']}), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
         print(f"  {'held-out':12s}{'unified':>9s}{'@20%':>9s}{'neural8':>9s}{'pca8':>9s}{'ratio':>8s}{'20/100':>8s}")
         for n, v in c["materials"].items():
