@@ -314,6 +314,39 @@ def test_unified_weighted_l2_weights_and_warmup(rng):
         run(varied, "weighted_l2", warmup=1.5)
 
 
+def test_unified_grazing_weights_and_loss(rng):
+    """grazing_weight g: each loss configuration's term times 1 + g (sin^2 theta_l +
+    sin^2 theta_v) / 2, at mean 1 over the step's configurations. The weights against sin
+    computed from the angles directly; on a pattern where every configuration has the same
+    elevations they are all 1 and the loss is the plain one; elsewhere it is another loss."""
+    th = np.radians([[0.0, 0.0], [80.0, 0.0], [80.0, 80.0], [5.0, 45.0]])  # (light, view) from the zenith
+    dirs = torch.from_numpy(np.stack([np.tan(th[:, 0] / 2), 0 * th[:, 0], 0 * th[:, 1], np.tan(th[:, 1] / 2)], -1))
+    raw = 1 + 3.0 * (np.sin(th[:, 0]) ** 2 + np.sin(th[:, 1]) ** 2) / 2
+    np.testing.assert_allclose(U.grazing_weights(dirs, 3.0).numpy(), raw / raw.mean(), rtol=1e-12)
+    np.testing.assert_allclose(U.grazing_weights(dirs, 0.0).numpy(), np.ones(4), rtol=1e-12)
+
+    def run(data, g):
+        N.set_determinism(0)
+        net = U.UnifiedBTF(U.UnifiedConfig(steps=12, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32,
+                                           grazing_weight=g, materials_per_step=2))
+        return net.fit(data, seed=0)["loss"]
+
+    varied = [_tiny(np.random.default_rng(s)) for s in (1, 2)]
+    n = varied[0].n_angles
+    phi = np.linspace(0, 2 * np.pi, n, endpoint=False)
+
+    def cone(theta, turn):
+        return np.stack([np.sin(theta) * np.cos(phi + turn), np.sin(theta) * np.sin(phi + turn),
+                         np.full(n, np.cos(theta))], -1)
+
+    ring = [D.BTFData(m.values, cone(0.7, 0.0), cone(1.1, 1.0), m.shape) for m in varied]
+    assert run(ring, 4.0) == pytest.approx(run(ring, 0.0), rel=1e-5)
+    plain = run(varied, 0.0)
+    assert abs(run(varied, 4.0) - plain) > 1e-3 * plain
+    with pytest.raises(Exception, match=r"grazing_weight \(-1.0\)"):
+        run(varied, -1.0)
+
+
 def test_unified_subset_error_sources(rng):
     data = _tiny(rng)
     N.set_determinism(0)

@@ -56,6 +56,11 @@ class UnifiedConfig:
     angles; the loss is their mean). 1: one material per step, as the thesis"""
     loss_angles: int = 256
     """configurations in each step's loss (0: all)"""
+    grazing_weight: float = 0.0
+    """weight of grazing configurations in the loss: each configuration's term times
+    1 + g (sin^2 theta_light + sin^2 theta_view) / 2, normalised to mean 1 over the step's
+    loss configurations (0: all alike, as the thesis). The unified model's error is at grazing
+    views (README, criterion 2)"""
     min_fraction: float = 0.2
     """smallest fraction of the angles the encoder sees in training (thesis: 20 %)"""
     fraction_law: str = "uniform"
@@ -122,6 +127,16 @@ def sensitivity(logv, sd, power: int = 1):
     return torch.from_numpy(np.ascontiguousarray(np.transpose((np.exp(logv) * sd[None, :, None]) ** power, (1, 0, 2))))
 
 
+def grazing_weights(dirs, g: float):
+    """Per-configuration loss weights 1 + g (sin^2 theta_l + sin^2 theta_v) / 2 at mean 1, from
+    stereographic (light, view) dirs (n, 4) (tensor): (n,)."""
+    torch = _torch()
+    r2 = torch.stack([dirs[:, 0] ** 2 + dirs[:, 1] ** 2, dirs[:, 2] ** 2 + dirs[:, 3] ** 2], -1)
+    sin2 = 4 * r2 / (1 + r2) ** 2  # sin theta = 2 r / (1 + r^2) for r = tan(theta / 2)
+    w = 1 + g * sin2.mean(-1)
+    return w / w.mean()
+
+
 def whiten_subset(logv, idx):
     """logv (P, B, 3) log values; statistics over the configurations idx -> (mean, std) (B,)."""
     sub = logv[idx]
@@ -148,6 +163,8 @@ class UnifiedBTF:
             raise RigTwinError(f"unknown unified fraction_law {c.fraction_law!r} (expected uniform or loguniform)")
         if not 0 <= c.warmup <= 1:
             raise RigTwinError(f"unified model: warmup ({c.warmup}) must be in [0, 1]")
+        if not c.grazing_weight >= 0:
+            raise RigTwinError(f"unified model: grazing_weight ({c.grazing_weight}) must be >= 0")
         if not 0 < c.min_fraction <= 1:
             raise RigTwinError(f"unified model: min_fraction ({c.min_fraction}) must be in (0, 1]")
         rng = np.random.default_rng([seed, 5])
@@ -220,15 +237,16 @@ class UnifiedBTF:
         z = self.encoder.pool(xin, w[inp])
         d = dirs[out]
         pred = self.decoder(torch.cat([z[:, None, :].expand(-1, len(out), -1), d[None].expand(len(b), -1, -1)], -1))
+        gw = grazing_weights(d, c.grazing_weight)[None, :, None] if c.grazing_weight else 1.0
         if c.loss == "l1":
-            return torch.mean(torch.abs(pred - tgt))
+            return torch.mean(gw * torch.abs(pred - tgt))
         if c.loss == "l2" or (c.loss == "weighted_l2" and warm):
-            return torch.mean((pred - tgt) ** 2)
+            return torch.mean(gw * (pred - tgt) ** 2)
         w = sensitivity(x[out], sd, 2 if c.loss == "weighted_l2" else 1)
         if c.loss == "weighted_l2":  # reflectance error to first order: dx = (x + eps) s dy
-            return torch.mean((c.blend + w / torch.mean(w)) * (pred - tgt) ** 2) / (1 + c.blend)
+            return torch.mean(gw * (c.blend + w / torch.mean(w)) * (pred - tgt) ** 2) / (1 + c.blend)
         w = w / torch.mean(w)
-        return torch.mean((c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
+        return torch.mean(gw * (c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
 
     def encode(self, values, light, view, batch: int = 256, refine_steps: int = 0, refine_angles: int = 64,
                seed: int = 0):
