@@ -227,7 +227,7 @@ def continued(path, cfg, unified_set=None):
     from pipeline.btf.fit import load_unified
 
     net = load_unified(path)
-    shape = ("latent", "m", "mlp_width", "mlp_hidden", "enc_hidden", "width", "hidden")
+    shape = ("latent", "m", "mlp_width", "mlp_hidden", "enc_hidden", "width", "hidden", "half_vector")
     bad = [f"{k} {getattr(cfg, k)} (saved: {getattr(net.config, k)})" for k in shape
            if k in (unified_set or {}) and getattr(cfg, k) != getattr(net.config, k)]
     if bad:

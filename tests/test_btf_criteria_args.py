@@ -1,5 +1,6 @@
 """benchmarks/btf_criteria.py --unified-set parsing (the benchmark itself takes hours)."""
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -42,6 +43,8 @@ def test_init_continues_the_saved_weights_with_this_runs_settings(tmp_path):
         assert torch.equal(a, b)
     with pytest.raises(SystemExit, match=r"cannot change the network's shape: m 128 \(saved: 8\)"):
         btf_criteria.continued(tmp_path / "unified.pt", cfg, {"m": 128})
+    with pytest.raises(SystemExit, match=r"half_vector both \(saved: none\)"):
+        btf_criteria.continued(tmp_path / "unified.pt", replace(cfg, half_vector="both"), {"half_vector": "both"})
 
 
 def test_init_and_model_together_refused():

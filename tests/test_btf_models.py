@@ -347,6 +347,53 @@ def test_unified_grazing_weights_and_loss(rng):
         run(varied, -1.0)
 
 
+def test_unified_half_vector_inputs(rng, tmp_path):
+    """half_vector: the layer appends the stereographic half vector of the (light, view) it is
+    given (against numpy from the unit vectors); 'decoder' widens the decoder's first layer by 2,
+    'both' the angular MLP's too; the model fits, saves and loads with it; a bad value is named."""
+    from pipeline.btf.fit import load_unified, save_unified
+
+    L = D.direction_from_stereo(rng.uniform(-0.9, 0.9, (50, 2)))
+    V = D.direction_from_stereo(rng.uniform(-0.9, 0.9, (50, 2)))
+    h = (L + V) / np.linalg.norm(L + V, axis=1, keepdims=True)
+    z = rng.standard_normal((50, 3))
+    x = torch.from_numpy(np.concatenate([z, D.stereo_pairs(L, V)], -1))
+    got = U._half_vector_module(3)(x).numpy()
+    np.testing.assert_array_equal(got[:, :7], x.numpy())
+    np.testing.assert_allclose(got[:, 7:], D.stereo_from_direction(h), atol=1e-6)  # float32 arithmetic
+    small = dict(m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32, latent=8, steps=10)
+    firsts = {}
+    for hv in U.HALF_VECTOR:
+        enc, dec = U._modules(U.UnifiedConfig(half_vector=hv, **small))
+        firsts[hv] = (next(m for m in enc.mlp if isinstance(m, torch.nn.Linear)).in_features,
+                      next(m for m in dec if isinstance(m, torch.nn.Linear)).in_features)
+    assert firsts == {"none": (4, 12), "decoder": (4, 14), "both": (6, 14)}
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(half_vector="both", **small))
+    assert np.isfinite(net.fit([data], seed=0)["loss"])
+    save_unified(net, tmp_path / "unified.pt")
+    back = load_unified(tmp_path)
+    a, b = net.encode(data.values, data.light, data.view), back.encode(data.values, data.light, data.view)
+    np.testing.assert_array_equal(a[0], b[0])
+    # the renderer's numpy decode of the exported decoder computes the half vector itself
+    from pipeline.btf.export import decode, export_model, load_model
+
+    export_model(tmp_path / "m", net.decoder, a[0], a[1], a[2], data.shape, {"kind": "unified", "eps": net.eps})
+    m = load_model(tmp_path / "m")
+    assert m.meta["input"][-2:] == ["half_stereo_x", "half_stereo_y"] and m.weights["W0"].shape[1] == 8 + 6
+    t = np.arange(6)
+    y = decode(a[0][t], data.light[t], data.view[t], m.weights, half_vector=True)
+    assert np.allclose(y, net.decode(a[0], data.light[t], data.view[t])[np.arange(6), t], atol=1e-5)
+    with pytest.raises(Exception, match="the decoder expects 14"):
+        decode(a[0][t], data.light[t], data.view[t], m.weights)
+    got = m.decode(t // 6, t % 6, data.light[t], data.view[t])  # half-float maps, as the export test
+    want = net.reconstruct(*a, data.light[t], data.view[t])[np.arange(6), t]
+    assert np.allclose(got, want, rtol=2e-2, atol=2e-3)
+    with pytest.raises(Exception, match="unknown unified half_vector 'light'"):
+        U.UnifiedBTF(U.UnifiedConfig(half_vector="light"))
+
+
 def test_unified_subset_error_sources(rng):
     data = _tiny(rng)
     N.set_determinism(0)

@@ -10,6 +10,9 @@ MODEL_DIR layout (format ``btf-rig-twin/neural-btf/1``):
   Linear), ReLU after every layer but the last. Input: the latent vector, then the
   stereographic light (x, y) and view (x, y) (docs/conventions.md); output: 3 values y in the
   log-whitened domain. Reflectance (f cos(theta_l), linear Rec.709) = exp(y * std + mean) - eps.
+  A unified model trained with ``half_vector`` takes 2 more inputs after those: the
+  stereographic half vector (x, y) of normalize(light + view); model.json's ``input`` then
+  ends with ``half_stereo_x``, ``half_stereo_y``.
 * ``model.json``: format, kind, latent size, eps, layer shapes, input layout, sizes, metrics.
 """
 from __future__ import annotations
@@ -63,13 +66,18 @@ def decoder_arrays(decoder) -> dict:
     return out
 
 
-def decode(latents, light_dirs, view_dirs, weights: dict, mean=None, std=None, eps: float | None = None) -> np.ndarray:
+def decode(latents, light_dirs, view_dirs, weights: dict, mean=None, std=None, eps: float | None = None,
+           half_vector: bool = False) -> np.ndarray:
     """One query per row: latents (N, k), light_dirs and view_dirs (N, 3) unit vectors (world
     frame, away from the surface) -> (N, 3). With ``mean``, ``std`` (N,) and ``eps``:
-    reflectance; without: the log-whitened network output. Plain numpy: what a renderer needs."""
+    reflectance; without: the log-whitened network output. ``half_vector``: the decoder also
+    takes the stereographic half vector (module docstring). Plain numpy: what a renderer needs."""
     z = np.asarray(latents, np.float32)
-    x = np.concatenate([z, stereo_from_direction(light_dirs).astype(np.float32),
-                        stereo_from_direction(view_dirs).astype(np.float32)], -1)
+    cols = [z, stereo_from_direction(light_dirs).astype(np.float32), stereo_from_direction(view_dirs).astype(np.float32)]
+    if half_vector:
+        h = np.asarray(light_dirs, float) + np.asarray(view_dirs, float)
+        cols.append(stereo_from_direction(h / np.linalg.norm(h, axis=-1, keepdims=True)).astype(np.float32))
+    x = np.concatenate(cols, -1)
     n = len([k for k in weights if k.startswith("W")])
     if x.shape[-1] != weights["W0"].shape[1]:
         raise RigTwinError(f"decode: input has {x.shape[-1]} values per query, the decoder expects {weights['W0'].shape[1]}")
@@ -94,7 +102,8 @@ class ExportedModel:
         """Reflectance (N, 3) at texels (rows[i], cols[i]) for the pairs (light_dirs[i], view_dirs[i])."""
         r, c = np.asarray(rows), np.asarray(cols)
         return decode(self.latents[r, c].astype(np.float32), light_dirs, view_dirs, self.weights,
-                      self.mean[r, c].astype(np.float32), self.std[r, c].astype(np.float32), self.meta["eps"])
+                      self.mean[r, c].astype(np.float32), self.std[r, c].astype(np.float32), self.meta["eps"],
+                      half_vector="half_stereo_x" in self.meta.get("input", ()))
 
 
 def export_model(out_dir, decoder, latents, mean, std, shape, meta: dict):
@@ -106,6 +115,7 @@ def export_model(out_dir, decoder, latents, mean, std, shape, meta: dict):
     write_exr_channels(out / "latents.exr", {f"z{i:02d}": lat[..., i] for i in range(lat.shape[2])})
     write_exr_channels(out / "whitening.exr", {"mean": np.asarray(mean).reshape(h, w), "std": np.asarray(std).reshape(h, w)})
     arrays = decoder_arrays(decoder) if not isinstance(decoder, dict) else decoder
+    extra = [] if isinstance(decoder, dict) else [n for mod in decoder for n in getattr(mod, "extra_inputs", ())]
     with fileio.atomic_path(out / "decoder.npz") as tmp:
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
@@ -113,7 +123,7 @@ def export_model(out_dir, decoder, latents, mean, std, shape, meta: dict):
     fileio.write_json(out / "model.json", dict(meta, format=FORMAT, latent=int(lat.shape[2]), shape=[h, w],
                                                layers=layers, activation="relu",
                                                input=["latent[0..k)", "light_stereo_x", "light_stereo_y",
-                                                      "view_stereo_x", "view_stereo_y"],
+                                                      "view_stereo_x", "view_stereo_y", *extra],
                                                output="log-whitened RGB: reflectance = exp(y * std + mean) - eps"))
 
 

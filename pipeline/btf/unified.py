@@ -84,16 +84,46 @@ class UnifiedConfig:
     """weighted_l2: fraction of the steps on the plain L2 first (as the per-material model)"""
     width: int = DECODER_WIDTH
     hidden: int = DECODER_HIDDEN
+    half_vector: str = "none"
+    """extra network input: the stereographic half vector of (light, view), computed from the
+    directions inside the network (not in the thesis; a specular lobe is narrow in it). none;
+    decoder: the decoder's input; both: the decoder's and the angular MLP's"""
+
+
+HALF_VECTOR = ("none", "decoder", "both")
+
+
+def _half_vector_module(offset: int):
+    """A layer appending the stereographic half vector (2 values) of the stereographic (light,
+    view) at columns offset..offset+3 of its input (..., n) -> (..., n + 2)."""
+    torch = _torch()
+
+    def unit(s):
+        r2 = (s * s).sum(-1, keepdim=True)
+        return torch.cat([2 * s, 1 - r2], -1) / (1 + r2)
+
+    class HalfVector(torch.nn.Module):
+        extra_inputs = ("half_stereo_x", "half_stereo_y")
+        """the names of the inputs it appends (export.export_model's input layout)"""
+
+        def forward(self, x):
+            h = unit(x[..., offset:offset + 2]) + unit(x[..., offset + 2:offset + 4])
+            h = h / torch.linalg.vector_norm(h, dim=-1, keepdim=True).clamp_min(1e-6)
+            return torch.cat([x, h[..., :2] / (1 + h[..., 2:])], -1)
+
+    return HalfVector()
 
 
 def _modules(c: UnifiedConfig):
     torch = _torch()
     nn = torch.nn
+    if c.half_vector not in HALF_VECTOR:
+        raise RigTwinError(f"unknown unified half_vector {c.half_vector!r} (expected none, decoder or both)")
 
     class Encoder(nn.Module):
         def __init__(self):
             super().__init__()
-            layers, d = [], 4
+            layers, d = ([_half_vector_module(0)], 6) if c.half_vector == "both" else ([], 4)
             for _ in range(c.mlp_hidden):
                 layers += [nn.Linear(d, c.mlp_width), nn.ReLU()]
                 d = c.mlp_width
@@ -116,7 +146,10 @@ def _modules(c: UnifiedConfig):
             """dirs (n, 4) shared by the batch, values (B, n, 3) whitened -> (B, latent)."""
             return self.pool(values, self.weights(dirs))
 
-    return Encoder(), make_decoder(c.latent, c.width, c.hidden)
+    if c.half_vector == "none":
+        return Encoder(), make_decoder(c.latent, c.width, c.hidden)
+    # make_decoder(latent + 2) takes latent + 6 inputs: the latent, the 4 directions, the half vector
+    return Encoder(), nn.Sequential(_half_vector_module(c.latent), *make_decoder(c.latent + 2, c.width, c.hidden))
 
 
 def sensitivity(logv, sd, power: int = 1):
