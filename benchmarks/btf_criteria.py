@@ -222,11 +222,15 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
 
 def continued(path, cfg, unified_set=None):
     """The saved unified model at ``path`` set to train on with config ``cfg`` (its network's
-    shape kept; a shape field in ``unified_set`` that differs from the saved one is an error):
-    (model, the saved model's steps)."""
+    shape kept; a shape field in ``unified_set`` that differs from the saved one is an error,
+    but for half_vector from none: the model is widened with the new inputs' weights at zero,
+    unified.with_half_vector): (model, the saved model's steps)."""
     from pipeline.btf.fit import load_unified
+    from pipeline.btf.unified import with_half_vector
 
     net = load_unified(path)
+    if "half_vector" in (unified_set or {}) and net.config.half_vector == "none" != cfg.half_vector:
+        net = with_half_vector(net, cfg.half_vector)
     shape = ("latent", "m", "mlp_width", "mlp_hidden", "enc_hidden", "width", "hidden", "half_vector")
     bad = [f"{k} {getattr(cfg, k)} (saved: {getattr(net.config, k)})" for k in shape
            if k in (unified_set or {}) and getattr(cfg, k) != getattr(net.config, k)]

@@ -43,8 +43,12 @@ def test_init_continues_the_saved_weights_with_this_runs_settings(tmp_path):
         assert torch.equal(a, b)
     with pytest.raises(SystemExit, match=r"cannot change the network's shape: m 128 \(saved: 8\)"):
         btf_criteria.continued(tmp_path / "unified.pt", cfg, {"m": 128})
-    with pytest.raises(SystemExit, match=r"half_vector both \(saved: none\)"):
-        btf_criteria.continued(tmp_path / "unified.pt", replace(cfg, half_vector="both"), {"half_vector": "both"})
+    # half_vector from none: widened (pipeline.btf.unified.with_half_vector), the rest kept
+    wide, _ = btf_criteria.continued(tmp_path / "unified.pt", replace(cfg, half_vector="both"), {"half_vector": "both"})
+    assert (wide.config.half_vector, wide.config.m, wide.config.lr) == ("both", 8, 1e-3)
+    save_unified(wide, tmp_path / "wide.pt")
+    with pytest.raises(SystemExit, match=r"half_vector decoder \(saved: both\)"):
+        btf_criteria.continued(tmp_path / "wide.pt", replace(cfg, half_vector="decoder"), {"half_vector": "decoder"})
 
 
 def test_init_and_model_together_refused():

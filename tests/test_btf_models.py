@@ -394,6 +394,31 @@ def test_unified_half_vector_inputs(rng, tmp_path):
         U.UnifiedBTF(U.UnifiedConfig(half_vector="light"))
 
 
+def test_unified_with_half_vector_keeps_the_function(rng):
+    """with_half_vector: a trained model widened with the half-vector inputs (their weights at
+    zero) gives the same latents and reconstruction; the widened model then trains; a model that
+    has the half vector already is refused."""
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32, latent=8, steps=30))
+    net.fit([data], seed=0)
+    z, mu, sd = net.encode(data.values, data.light, data.view)
+    rec = net.reconstruct(z, mu, sd, data.light, data.view)
+    for mode in ("decoder", "both"):
+        wide = U.with_half_vector(net, mode)
+        assert wide.config.half_vector == mode and wide.config.steps == 30
+        z2, _, _ = wide.encode(data.values, data.light, data.view)
+        # the same sums plus zero terms (float32: 1e-6 of values of order 0.1-1)
+        np.testing.assert_allclose(z2, z, atol=1e-6)
+        np.testing.assert_allclose(wide.reconstruct(z2, mu, sd, data.light, data.view), rec, rtol=1e-5, atol=1e-7)
+    wide.config.steps = 10
+    first = next(m for m in wide.decoder if isinstance(m, torch.nn.Linear))
+    wide.fit([data], seed=1)
+    assert first.weight[:, -2:].abs().max() > 0  # the new inputs' weights learn
+    with pytest.raises(Exception, match="not from 'both' to 'decoder'"):
+        U.with_half_vector(wide, "decoder")
+
+
 def test_unified_subset_error_sources(rng):
     data = _tiny(rng)
     N.set_determinism(0)

@@ -329,6 +329,38 @@ class UnifiedBTF:
         return {"config": asdict(self.config)}
 
 
+def with_half_vector(net: UnifiedBTF, mode: str) -> UnifiedBTF:
+    """A copy of ``net`` (half_vector none) taking the half vector too (``mode`` decoder or
+    both) and computing the same function: the weights of the new inputs are zero, every other
+    weight is ``net``'s. For training a saved model on with the extra input."""
+    torch = _torch()
+    if net.config.half_vector != "none" or mode not in HALF_VECTOR[1:]:
+        raise RigTwinError(f"with_half_vector: from half_vector 'none' to decoder or both, not from "
+                           f"{net.config.half_vector!r} to {mode!r}")
+    from dataclasses import replace
+
+    new = UnifiedBTF(replace(net.config, half_vector=mode))
+
+    def widen(dst, src):  # the Linear layers in order; the first one's extra input columns zero
+        pairs = zip([m for m in dst if isinstance(m, torch.nn.Linear)], [m for m in src if isinstance(m, torch.nn.Linear)])
+        with torch.no_grad():
+            for d, s in pairs:
+                d.weight.zero_()
+                d.weight[:, :s.in_features] = s.weight
+                d.bias.copy_(s.bias)
+
+    widen(new.decoder, net.decoder)
+    if mode == "both":
+        widen(new.encoder.mlp, net.encoder.mlp)
+        for name in ("act", "head"):
+            getattr(new.encoder, name).load_state_dict(getattr(net.encoder, name).state_dict())
+        with torch.no_grad():
+            new.encoder.bias.copy_(net.encoder.bias)
+    else:
+        new.encoder.load_state_dict(net.encoder.state_dict())
+    return new
+
+
 def fit_latents(decoder, z, d, x, steps, n_angles, gen, w=None):
     """Latents z (B, k) (the start) fitted to whitened samples x (B, n, 3) at directions d
     (n, 4) through the frozen ``decoder``: Adam lr 1e-2 with cosine decay, the (w-weighted, w
