@@ -17,6 +17,9 @@ material per step against 0.187 with 8; benchmarks/btf_criteria.py and README fo
 Whitening here uses the statistics of the angles the encoder is given (a deployed encoder has
 no others), so a texel's maps are (latent, mean, std) from its input subset.
 
+``half_vector`` (not in the thesis) gives the decoder, and optionally the angular MLP, the
+stereographic half vector of (light, view) as two more inputs.
+
 Thesis m = 800; the CPU preset uses m = 128 (``UnifiedConfig.m``): the MLP's output layer is
 128 x 3m and runs at every input angle of every step.
 """
@@ -24,7 +27,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -337,8 +340,6 @@ def with_half_vector(net: UnifiedBTF, mode: str) -> UnifiedBTF:
     if net.config.half_vector != "none" or mode not in HALF_VECTOR[1:]:
         raise RigTwinError(f"with_half_vector: from half_vector 'none' to decoder or both, not from "
                            f"{net.config.half_vector!r} to {mode!r}")
-    from dataclasses import replace
-
     new = UnifiedBTF(replace(net.config, half_vector=mode))
 
     def widen(dst, src):  # the Linear layers in order; the first one's extra input columns zero
