@@ -351,14 +351,9 @@ def with_half_vector(net: UnifiedBTF, mode: str) -> UnifiedBTF:
                 d.bias.copy_(s.bias)
 
     widen(new.decoder, net.decoder)
-    if mode == "both":
-        widen(new.encoder.mlp, net.encoder.mlp)
-        for name in ("act", "head"):
-            getattr(new.encoder, name).load_state_dict(getattr(net.encoder, name).state_dict())
-        with torch.no_grad():
-            new.encoder.bias.copy_(net.encoder.bias)
-    else:
-        new.encoder.load_state_dict(net.encoder.state_dict())
+    widen(new.encoder.mlp, net.encoder.mlp)  # mode decoder: the same widths, a plain copy
+    new.encoder.load_state_dict({k: v for k, v in net.encoder.state_dict().items() if not k.startswith("mlp.")},
+                                strict=False)
     return new
 
 
