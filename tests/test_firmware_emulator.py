@@ -25,6 +25,7 @@ REPO = Path(__file__).resolve().parent.parent
 RIG_YAML = str(REPO / "rig_models/ucl_gonio/rig.yaml")
 BUS = [(1, "XM540-W150"), (2, "XM540-W270"), (3, "XH540-W150"), (4, "XH540-W270")]
 A = {it.name: it.addr for it in ct.ITEMS}
+pytestmark = pytest.mark.usefixtures("frozen_gc")  # conftest: no GC pause past the SDK's timeout
 
 
 def open_sdk(emu, baud=57600):
@@ -197,8 +198,15 @@ def test_trapezoid_profile_in_virtual_time(bus):
     t0, vmax, samples = emu.virtual_time(), 0, []
     gsr = GroupSyncRead(port, ph, A["moving"], 14)  # moving .. present position
     gsr.addParam(2)
+    lost = 0
     while True:
-        assert gsr.txRxPacket() == COMM_SUCCESS
+        # about 2500 polls in one motion: one lost to a host stall is retried, as the driver
+        # does (retries=2); the emulator's replies are checked exactly in the tests above
+        for _ in range(3):
+            if (res := gsr.txRxPacket()) == COMM_SUCCESS:
+                break
+            lost += 1
+        assert res == COMM_SUCCESS
         t = emu.virtual_time()
         moving = gsr.getData(2, A["moving"], 1)
         status = gsr.getData(2, A["moving_status"], 1)
@@ -217,6 +225,7 @@ def test_trapezoid_profile_in_virtual_time(bus):
     assert expected <= t - t_pre <= expected + (t0 - t_pre) + 2 * poll
     assert vmax <= pv  # never faster than Profile Velocity
     assert all(b[1] >= a[1] for a, b in zip(samples, samples[1:]))  # monotone, no overshoot
+    assert lost <= len(samples) // 100  # a stall now and then, not a failing bus
 
 
 def test_profile_zero_means_velocity_limit_step(bus):
