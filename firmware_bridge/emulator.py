@@ -11,6 +11,13 @@ start()`. Motion, Realtime Tick, the bus watchdog and fault schedules (`after_s`
 seconds; reply delays (Return Delay Time, `late` faults) are real seconds, because the host's
 timeouts are.
 
+GIL: the servos answer from a thread of the host's process, so a pause of the whole process
+is a late reply. A full garbage collection is such a pause (346 ms for the test suite's 549k
+objects, 9x the SDK's 38 ms packet timeout; CI saw a sync read time out). While an emulator
+runs, the heap that existed at its start() is frozen (gc.freeze: collections skip it); it is
+unfrozen when the last running emulator stops (which also releases anything the host itself
+froze meanwhile).
+
 Faults (`FaultSpec.parse("late:id=1,delay_ms=50")`), `id` omitted = every servo:
   noreply   status packets are lost (the servo still executes)   [every=N | p=P, after_s]
   late      status packets delayed by delay_ms (real ms)          [delay_ms, every | p, after_s]
@@ -27,6 +34,7 @@ numpy Generator); none is created implicitly.
 """
 from __future__ import annotations
 
+import gc
 import heapq
 import math
 import os
@@ -55,6 +63,19 @@ FAULT_KINDS = COMM_FAULTS + tuple(HW_FAULT_BITS) + ("powerloss", "stuck")
 _FAULT_KEYS = {"noreply": {"id", "after_s", "every", "p"}, "late": {"id", "after_s", "every", "p", "delay_ms"},
                "crc": {"id", "after_s", "every", "p"}, "powerloss": {"id", "after_s", "off_s"},
                "stuck": {"id", "after_s"}, **{k: {"id", "after_s"} for k in HW_FAULT_BITS}}
+
+_RUNNING = [0]  # emulators started and not stopped in this process (the heap is frozen while > 0)
+_RUNNING_LOCK = threading.Lock()
+
+
+def _count_running(delta: int):
+    with _RUNNING_LOCK:
+        _RUNNING[0] += delta
+        if delta > 0:
+            gc.freeze()  # no collect first: garbage of the moment waits for the unfreeze
+        elif _RUNNING[0] == 0:
+            gc.unfreeze()
+
 
 _TERMIOS_BAUD = {getattr(termios, f"B{b}"): b for b in ct.BAUD_RATES.values() if hasattr(termios, f"B{b}")}
 
@@ -534,6 +555,7 @@ class Emulator:
         self.port_path = os.ttyname(self._slave)
         self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name="dxl-emulator", daemon=True)
+        _count_running(+1)
         self._thread.start()
         return self
 
@@ -541,6 +563,7 @@ class Emulator:
         self._stop.set()
         if self._thread:
             self._thread.join(timeout=5)
+            _count_running(-1)
         for fd in (self._master, self._slave):
             if fd is not None:
                 try:

@@ -1,4 +1,3 @@
-import gc
 import os
 
 import numpy as np
@@ -18,16 +17,3 @@ def rig():
     from twin.rig import load_rig
 
     return load_rig()
-
-
-@pytest.fixture(scope="module")
-def frozen_gc():
-    """For modules whose emulated servos answer from a thread of this process: the suite's heap
-    (549k tracked objects by the firmware tests; a full collection took 346 ms there, measured
-    2026-12-18) is moved to the permanent generation, so that no collection holds the GIL past
-    the SDK's 38 ms packet timeout. Without it CI saw a sync read time out (COMM_RX_TIMEOUT) in
-    the middle of a motion; a separate `rigtwin emulate` process has no such pause."""
-    gc.collect()
-    gc.freeze()
-    yield
-    gc.unfreeze()

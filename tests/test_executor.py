@@ -28,8 +28,6 @@ from rigtwin.cli import main
 from twin.collision import RigCollider
 from twin.rig import load_rig
 
-pytestmark = pytest.mark.usefixtures("frozen_gc")  # conftest: no GC pause past the SDK's timeout
-
 REPO = Path(__file__).resolve().parent.parent
 RIGTWIN = [sys.executable, "-m", "rigtwin"]
 

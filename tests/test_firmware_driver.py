@@ -11,8 +11,6 @@ from firmware_bridge import control_table as ct
 from firmware_bridge.driver import DriverError, DynamixelBus, LimitError, PortError, ServoFault
 from firmware_bridge.emulator import Emulator
 
-pytestmark = pytest.mark.usefixtures("frozen_gc")  # conftest: no GC pause past the SDK's timeout
-
 TIME_SCALE = 10.0  # virtual (servo) seconds per real second
 
 

@@ -4,6 +4,7 @@ Behaviour checked against the e-manual: ping (model numbers), read/write, error 
 EEPROM lock, position limits, sync read/write, bulk read (the e-manual's example), reboot,
 status return level, the profile (trapezoid timing in virtual time), bus watchdog, faults.
 """
+import gc
 import math
 import os
 import signal
@@ -25,8 +26,6 @@ REPO = Path(__file__).resolve().parent.parent
 RIG_YAML = str(REPO / "rig_models/ucl_gonio/rig.yaml")
 BUS = [(1, "XM540-W150"), (2, "XM540-W270"), (3, "XH540-W150"), (4, "XH540-W270")]
 A = {it.name: it.addr for it in ct.ITEMS}
-pytestmark = pytest.mark.usefixtures("frozen_gc")  # conftest: no GC pause past the SDK's timeout
-
 
 def open_sdk(emu, baud=57600):
     port = PortHandler(emu.port_path)
@@ -170,6 +169,28 @@ def test_status_return_level(bus):
     ph.write1ByteTxOnly(port, 3, A["status_return_level"], 0)
     assert ph.read1ByteTxRx(port, 3, A["led"])[1] == COMM_RX_TIMEOUT
     assert ph.ping(port, 3)[1] == COMM_SUCCESS  # ping is always answered
+
+
+def test_heap_frozen_while_an_emulator_runs():
+    """The servos answer from a thread of this process: a full collection would stall them past
+    the SDK's timeout, so the heap is frozen from the first start() to the last stop()."""
+    assert gc.get_freeze_count() == 0, "frozen before: an earlier test left an emulator running"
+    with Emulator(BUS[:1]):
+        n = gc.get_freeze_count()
+        assert n > 0
+        with Emulator(BUS[1:2]):
+            assert gc.get_freeze_count() >= n
+        assert gc.get_freeze_count() >= n  # the first one still runs
+    assert gc.get_freeze_count() == 0
+    emu = Emulator(BUS[:1])
+    emu.stop()  # never started: nothing to unfreeze, the count stays at zero
+    emu.start()
+    emu.stop()
+    emu.stop()  # twice: counted once
+    assert gc.get_freeze_count() == 0
+    with Emulator(BUS[:1]):
+        assert gc.get_freeze_count() > 0
+    assert gc.get_freeze_count() == 0  # a double count would leave it frozen here
 
 
 def test_baud_rate_mismatch_is_silence():
