@@ -284,6 +284,11 @@ def plot_convergence(c, path):
     _save_figure(fig, path)
 
 
+OWN_OPTIONS = {"steps": "--unified-steps", "loss": "--unified-loss", "materials_per_step": "--materials-per-step",
+               "fraction_law": "--fraction-law", "min_fraction": "--min-fraction"}
+"""UnifiedConfig fields that run_part2 sets from options of their own (not --unified-set)"""
+
+
 def _config_fields(items):
     """['permute_rgb=false', 'm=800'] -> UnifiedConfig fields, typed as the field's default."""
     from pipeline.btf.unified import UnifiedConfig
@@ -293,7 +298,9 @@ def _config_fields(items):
         key, sep, text = item.partition("=")
         if not sep or key not in UnifiedConfig.__dataclass_fields__:
             raise SystemExit(f"--unified-set {item!r}: expected FIELD=VALUE with FIELD one of "
-                             f"{', '.join(UnifiedConfig.__dataclass_fields__)}")
+                             f"{', '.join(k for k in UnifiedConfig.__dataclass_fields__ if k not in OWN_OPTIONS)}")
+        if key in OWN_OPTIONS:
+            raise SystemExit(f"--unified-set {item!r}: {key} has an option of its own, {OWN_OPTIONS[key]}")
         default = getattr(UnifiedConfig, key)
         try:
             if isinstance(default, bool):

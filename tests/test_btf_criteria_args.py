@@ -10,8 +10,8 @@ btf_criteria = pytest.importorskip("btf_criteria")
 
 
 def test_unified_set_types_fields_as_their_defaults():
-    got = btf_criteria._config_fields(["permute_rgb=false", "m=800", "lr=5e-3", "loss=l1", "permute_rgb=1"])
-    assert got == {"permute_rgb": True, "m": 800, "lr": 0.005, "loss": "l1"}  # the last one wins
+    got = btf_criteria._config_fields(["permute_rgb=false", "m=800", "lr=5e-3", "half_vector=both", "permute_rgb=1"])
+    assert got == {"permute_rgb": True, "m": 800, "lr": 0.005, "half_vector": "both"}  # the last one wins
     assert type(got["m"]) is int and type(got["lr"]) is float
 
 
@@ -20,6 +20,8 @@ def test_unified_set_types_fields_as_their_defaults():
     ("m=8.5", "'8.5' is not a valid int"),
     ("colour=1", "FIELD one of latent, m,"),
     ("m", "expected FIELD=VALUE"),
+    ("min_fraction=1", "min_fraction has an option of its own, --min-fraction"),
+    ("loss=l1", "loss has an option of its own, --unified-loss"),
 ])
 def test_unified_set_names_the_bad_item(item, message):
     with pytest.raises(SystemExit, match=message):
@@ -49,6 +51,18 @@ def test_init_continues_the_saved_weights_with_this_runs_settings(tmp_path):
     save_unified(wide, tmp_path / "wide.pt")
     with pytest.raises(SystemExit, match=r"half_vector decoder \(saved: both\)"):
         btf_criteria.continued(tmp_path / "wide.pt", replace(cfg, half_vector="decoder"), {"half_vector": "decoder"})
+
+
+def test_every_own_option_is_a_config_field_and_an_option(capsys):
+    """run_part2 sets these fields itself: through --unified-set as well they would clash
+    (a TypeError before this check), so the message must name an option that exists."""
+    from pipeline.btf.unified import UnifiedConfig
+
+    assert set(btf_criteria.OWN_OPTIONS) <= set(UnifiedConfig.__dataclass_fields__)
+    with pytest.raises(SystemExit):
+        btf_criteria.main(["--help"])
+    usage = capsys.readouterr().out
+    assert all(f"{flag} " in usage for flag in btf_criteria.OWN_OPTIONS.values())
 
 
 def test_init_and_model_together_refused():
