@@ -27,6 +27,7 @@ RIG_YAML = str(REPO / "rig_models/ucl_gonio/rig.yaml")
 BUS = [(1, "XM540-W150"), (2, "XM540-W270"), (3, "XH540-W150"), (4, "XH540-W270")]
 A = {it.name: it.addr for it in ct.ITEMS}
 
+
 def open_sdk(emu, baud=57600):
     port = PortHandler(emu.port_path)
     assert port.openPort() and port.setBaudRate(baud)
