@@ -47,6 +47,11 @@ SCENE = Path(__file__).resolve().parents[1] / "scenes" / "default.yaml"
 CONVERGED = 1.05
 """criterion 2's convergence: RMS with 20 % of the angles at most 5 % above the RMS with all"""
 DENSE_FRACTIONS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)
+TRANSFER_PATTERNS = {"thesis20": ("thesis", {"n_views": 20}), "thesis28": ("thesis", {"n_views": 28}),
+                     "fibonacci40": ("fibonacci", {"n_views": 40}), "grid6": ("grid", {"grid_n": 6}),
+                     "grid8": ("grid", {"grid_n": 8})}
+"""capture patterns the held-out samples are also encoded from (none of them trained on), the
+error measured at the thesis pattern's configurations: what a user with another rig's pattern gets"""
 
 
 def criterion1(steps=10000, crop=64, loss="weighted", blend=0.3, seed=0):
@@ -103,9 +108,41 @@ def heldout_materials(crop=24, n_views=None):
     return [D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop)) for i, s in enumerate(scene.samples)]
 
 
-def training_materials(n_per_kind=12, crop=24, seed=0):
+def parse_patterns(text):
+    """'thesis,grid:grid_n=7,fibonacci:n_views=32:light_azimuth_offset_deg=30' -> [(name,
+    options)], the options' numbers as int or float; a name or option twin.sampling's pattern
+    does not take is an error naming it (the pattern builders ignore unknown options)."""
+    import inspect
+
+    from twin.sampling import PATTERNS
+
+    out = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, *opts = item.split(":")
+        if name not in PATTERNS:
+            raise SystemExit(f"--train-patterns {item!r}: unknown pattern {name!r} (expected one of: {', '.join(PATTERNS)})")
+        takes = [k for k, v in inspect.signature(PATTERNS[name]).parameters.items() if v.kind is v.KEYWORD_ONLY
+                 or v.kind is v.POSITIONAL_OR_KEYWORD]
+        options = {}
+        for o in opts:
+            key, sep, val = o.partition("=")
+            if not sep or key not in takes:
+                raise SystemExit(f"--train-patterns {item!r}: {o!r} is not KEY=NUMBER with KEY one of {', '.join(takes) or '(none)'}")
+            try:
+                options[key] = int(val) if val.lstrip("-").isdigit() else float(val)
+            except ValueError:
+                raise SystemExit(f"--train-patterns {item!r}: {val!r} is not a number") from None
+        out.append((name, options))
+    if not out:
+        raise SystemExit(f"--train-patterns {text!r}: no pattern")
+    return out
+
+
+def training_materials(n_per_kind=12, crop=24, seed=0, patterns=None):
     """Criterion 2's training truth: ``n_per_kind`` seeded variants per material kind
-    (pipeline.btf.study.material_variants) at the thesis pattern, the centred ``crop`` texels."""
+    (pipeline.btf.study.material_variants), the centred ``crop`` texels, at the thesis pattern,
+    or with ``patterns`` [(name, options)] the i-th variant of each kind at pattern i mod
+    len(patterns) (every kind on every pattern)."""
     import yaml
 
     from pipeline.btf import dataset as D
@@ -116,21 +153,26 @@ def training_materials(n_per_kind=12, crop=24, seed=0):
 
     rig = load_rig(DEFAULT_RIG)
     base = yaml.safe_load(SCENE.read_text())
-    L, V = D.pattern_configurations(make_pattern("thesis"), rig)
-    return [D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, L, V, window=crop_window(256, crop),
-                         name=s["name"]) for j, s in enumerate(material_variants(n_per_kind, seed))]
+    confs = [D.pattern_configurations(make_pattern(n, **o), rig) for n, o in (patterns or [("thesis", {})])]
+    variants = material_variants(n_per_kind, seed)
+    nth = [sum(v["kind"] == s["kind"] for v in variants[:j]) for j, s in enumerate(variants)]  # i-th of its kind
+    return [D.load_truth(_material_scene(base, s, seed * 1000 + j + 1), rig, 0, *confs[nth[j] % len(confs)],
+                         window=crop_window(256, crop), name=s["name"]) for j, s in enumerate(variants)]
 
 
 def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
-               save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, init=None, log=print):
+               save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, init=None,
+               train_patterns=None, log=print):
     """Criterion 2. ``pretrained``: a saved unified model (unified.pt) instead of training one;
     ``init``: a saved unified model whose weights this run's training (``steps`` more, a new
     cosine cycle, this run's settings) starts from;
     ``baseline``: an earlier criteria.json whose per-material figures (same ``neural_steps``)
     stand in for refitting them; ``refine_steps``: also the RMS with the encoder's latents
     refined on the input angles (``UnifiedBTF.encode``), at 20 % and all of them;
-    ``unified_set``: further UnifiedConfig fields, e.g. {"permute_rgb": False}."""
+    ``unified_set``: further UnifiedConfig fields, e.g. {"permute_rgb": False};
+    ``train_patterns``: [(pattern, options)] the training variants are spread over
+    (training_materials; None: the thesis pattern)."""
     from pipeline.btf import dataset as D
     from pipeline.btf import neural as N
     from pipeline.btf import unified as U
@@ -146,7 +188,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     rig = load_rig(DEFAULT_RIG)
     L, V = D.pattern_configurations(make_pattern("thesis"), rig)
     variants = material_variants(n_per_kind, seed)
-    train = [] if pretrained else training_materials(n_per_kind, crop, seed)  # a pretrained model needs none
+    train = [] if pretrained else training_materials(n_per_kind, crop, seed, train_patterns)  # a pretrained model needs none
     held = heldout_materials(crop)
     base_rows = _baseline_rows(baseline, neural_steps) if baseline else {}
     N.set_determinism(seed)
@@ -166,7 +208,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
 
         Path(save_to).parent.mkdir(parents=True, exist_ok=True)
         save_unified(net, save_to)
-    res = {"n_train_materials": len(variants), "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
+    res = {"n_train_materials": len(variants), "train_patterns": train_patterns or [("thesis", {})], "fraction_repeats": repeats, "crop": crop, "n_configurations": int(len(L)), "unified_steps": steps,
            "unified_loss": unified_loss, "materials_per_step": materials_per_step,
            "fraction_law": fraction_law, "min_fraction": min_fraction, "unified_train_time_s": info["train_time_s"], "unified_cpu_time_s": info["cpu_time_s"],
            "neural_steps": neural_steps, "neural_loss": neural_loss, "pretrained": str(pretrained) if pretrained else None,
@@ -196,6 +238,12 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         if log:
             log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}"
                 + (f"; refined {rc[1]['rms']:.4f} (20 %: {rc[0]['rms']:.4f})" if refine_steps else ""))
+    for name, tr in pattern_transfer(net, crop).items():
+        row = res["materials"][name]
+        row["transfer"] = {p: {**e, "ratio": e["rms"] / row["unified32"]} for p, e in tr.items()}
+        if log:
+            log(f"  {name} encoded from other patterns, RMS here over its own (barycentric interpolation's RMS): " + ", ".join(
+                f"{p} {e['ratio']:.2f} ({e['barycentric_rms'] / row['unified32']:.2f})" for p, e in row["transfer"].items()))
     if dense_views:  # the thesis's Fig. 5.7 density (Bonn: 22801 configurations; 10 % = 2280)
         for m in heldout_materials(crop, dense_views):
             curve = U.fraction_curve(net, m, DENSE_FRACTIONS, seed=seed, repeats=repeats, targets=int(len(L)))
@@ -218,6 +266,32 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         res.update({"max_refined_ratio": max(rr), "max_refined_ratio_20_to_100": max(rcv),
                     "met_refined": max(rr) <= 2.0 and max(rcv) <= CONVERGED})
     return res
+
+
+def pattern_transfer(net, crop=24, patterns=None):
+    """Per held-out sample, the unified model's RMS at the thesis pattern's configurations when
+    its encoder is given the sample captured on each of ``patterns`` (TRANSFER_PATTERNS), and,
+    the classic answer, that capture's barycentric interpolation (in view, then light) to those
+    configurations: {sample: {pattern: {"n_configurations", "rms", "barycentric_rms"}}}."""
+    from pipeline.btf import dataset as D
+    from pipeline.btf import interpolate as I
+    from pipeline.btf.unified import transfer_rms
+    from twin.rig import DEFAULT_RIG, load_rig
+    from twin.sampling import make_pattern
+    from twin.scene import load_scene
+    from pipeline.btf.truth import crop_window
+
+    rig, scene = load_rig(DEFAULT_RIG), load_scene(SCENE)
+    targets = heldout_materials(crop)
+    out = {t.name: {} for t in targets}
+    for p, (kind, options) in (patterns or TRANSFER_PATTERNS).items():
+        L, V = D.pattern_configurations(make_pattern(kind, **options), rig)
+        W = I.pair_weights(L, V, targets[0].light, targets[0].view)  # every target on the thesis pattern
+        for i, (s, t) in enumerate(zip(scene.samples, targets)):
+            src = D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop))
+            bary = float(np.sqrt(np.mean((I.interpolate(src.values, W) - t.values) ** 2)))
+            out[t.name][p] = {"n_configurations": int(len(L)), "rms": transfer_rms(net, src, t), "barycentric_rms": bary}
+    return out
 
 
 def continued(path, cfg, unified_set=None):
@@ -329,6 +403,9 @@ def main(argv=None):
     ap.add_argument("--fraction-law", choices=("uniform", "loguniform"), default="uniform",
                     help="criterion 2: how each step's share of input angles is drawn")
     ap.add_argument("--min-fraction", type=float, default=0.2, help="criterion 2: smallest training share of input angles")
+    ap.add_argument("--train-patterns", type=parse_patterns, metavar="P[:KEY=N...],...",
+                    help="criterion 2: spread the training variants over these capture patterns (the i-th variant of "
+                    "each kind at the i-th, cyclically), e.g. thesis,grid:grid_n=7 (default: the thesis pattern)")
     ap.add_argument("--dense-views", type=int, default=151,
                     help="criterion 2: also the fraction curve at a thesis pattern of this many views and lights (0: no)")
     ap.add_argument("--model", help="criterion 2: evaluate this saved unified model (unified.pt) instead of training one")
@@ -354,7 +431,7 @@ def main(argv=None):
         out["criterion2"] = criterion2(n_per_kind=1 if a.quick and a.variants == 12 else a.variants,
                                        steps=a.unified_steps or q or 12000, neural_steps=a.neural_steps or q or 10000,
                                        unified_loss=a.unified_loss, materials_per_step=a.materials_per_step,
-                                       fraction_law=a.fraction_law, min_fraction=a.min_fraction,
+                                       fraction_law=a.fraction_law, min_fraction=a.min_fraction, train_patterns=a.train_patterns,
                                        dense_views=(40 if a.quick else a.dense_views) or None,
                                        pretrained=a.model, baseline=a.baseline, init=a.init, refine_steps=a.refine_steps,
                                        unified_set=_config_fields(a.unified_set),
@@ -377,6 +454,8 @@ def main(argv=None):
         more = f" after the {c['init_steps']} of {c['init']}" if c.get("init") else ""
         print(f"criterion 2: unified(32) on {c['n_train_materials']} twin variants, {c['unified_steps']} steps{more} (loss "
               f"{c['unified_loss']}, {c['materials_per_step']} materials per step, fraction {c['fraction_law']} from {c['min_fraction']}), {c['crop']}x{c['crop']} texels, {c['n_configurations']} configurations")
+        if c["train_patterns"] != [("thesis", {})]:
+            print("  training patterns: " + ", ".join(n + "".join(f":{k}={v}" for k, v in o.items()) for n, o in c["train_patterns"]))
         print(f"  {'held-out':12s}{'unified':>9s}{'@20%':>9s}{'neural8':>9s}{'pca8':>9s}{'ratio':>8s}{'20/100':>8s}")
         for n, v in c["materials"].items():
             print(f"  {n:12s}{v['unified32']:9.4f}{v['unified32_at_20pct']:9.4f}{v['neural8']:9.4f}{v['pca8']:9.4f}"
@@ -394,6 +473,12 @@ def main(argv=None):
             print(f"  latents refined ({c['refine_steps']} steps): " + ", ".join(
                 f"{n} {v['unified32_refined']:.4f} ({v['refined_ratio']:.2f}x, 20%/100% {v['refined_ratio_20_to_100']:.3f})"
                 for n, v in c["materials"].items()) + f" -> {'MET' if c['met_refined'] else 'NOT MET'}")
+        for n, v in c["materials"].items():
+            if "transfer" in v:
+                print(f"  {n} encoded from other patterns (configurations), RMS here over its own, and the pattern's "
+                      "barycentric interpolation's RMS over it: " + ", ".join(
+                          f"{p} ({e['n_configurations']}) {e['ratio']:.2f} / {e['barycentric_rms'] / v['unified32']:.2f}"
+                          for p, e in v["transfer"].items()))
         if "max_dense_ratio_20_to_100" in c:
             print(f"  dense pattern ({c['dense_views']} views and lights), 20%/100%: " + ", ".join(
                 f"{n} {v['dense_ratio_20_to_100']:.3f} ({v['dense_n_configurations']} configurations)" for n, v in c["materials"].items())

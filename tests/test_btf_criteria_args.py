@@ -3,6 +3,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
@@ -68,3 +69,33 @@ def test_every_own_option_is_a_config_field_and_an_option(capsys):
 def test_init_and_model_together_refused():
     with pytest.raises(SystemExit, match="--init trains from a saved model, --model evaluates"):
         btf_criteria.main(["--part", "2", "--init", "a.pt", "--model", "b.pt"])
+
+
+def test_train_patterns_parsed_with_typed_options():
+    got = btf_criteria.parse_patterns("thesis, grid:grid_n=7,fibonacci:n_views=32:light_azimuth_offset_deg=30.5")
+    assert got == [("thesis", {}), ("grid", {"grid_n": 7}), ("fibonacci", {"n_views": 32, "light_azimuth_offset_deg": 30.5})]
+    assert type(got[1][1]["grid_n"]) is int
+
+
+@pytest.mark.parametrize("text, message", [
+    ("thesis,spiral", "unknown pattern 'spiral' \\(expected one of: thesis"),
+    ("grid:n=7", "'n=7' is not KEY=NUMBER with KEY one of n_views, grid_n"),  # the builder would ignore it
+    ("grid:grid_n=seven", "'seven' is not a number"),
+    (" , ", "no pattern"),
+])
+def test_train_patterns_name_the_bad_item(text, message):
+    with pytest.raises(SystemExit, match=message):
+        btf_criteria.parse_patterns(text)
+
+
+def test_training_variants_spread_over_the_patterns():
+    """The i-th variant of each kind on the i-th pattern: every kind on every pattern."""
+    pats = btf_criteria.parse_patterns("thesis,thesis:n_views=12")
+    mats = btf_criteria.training_materials(n_per_kind=3, crop=2, patterns=pats)
+    one = btf_criteria.training_materials(n_per_kind=1, crop=2)
+    n0, n1 = one[0].n_angles, btf_criteria.training_materials(1, 2, patterns=pats[1:])[0].n_angles
+    assert n0 == 1510 and n1 < n0
+    kinds = sorted({m.name.split("_")[0] for m in mats})
+    for k in kinds:
+        assert [m.n_angles for m in mats if m.name.startswith(k + "_")] == [n0, n1, n0]
+    assert np.array_equal(mats[0].values, one[0].values)  # the default's first variants are unchanged

@@ -434,6 +434,23 @@ def test_unified_subset_error_sources(rng):
     assert all(np.isfinite(v) for v in part.values())
 
 
+def test_unified_transfer_rms_between_patterns(rng):
+    data = _tiny(rng)
+    other = _tiny(np.random.default_rng(3), n_views=5, n_lights=7)  # another pattern, other texel types
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=20, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32))
+    net.fit([data], seed=0)
+    z, mu, sd = net.encode(data.values, data.light, data.view)
+    own = float(np.sqrt(np.mean((net.reconstruct(z, mu, sd, data.light, data.view) - data.values) ** 2)))
+    assert U.transfer_rms(net, data, data) == pytest.approx(own, rel=1e-6)
+    # encoded from 35 configurations, measured at the 60 of ``data``: those latents decoded there
+    z2, mu2, sd2 = net.encode(other.values, other.light, other.view)
+    want = float(np.sqrt(np.mean((net.reconstruct(z2, mu2, sd2, data.light, data.view) - data.values) ** 2)))
+    assert other.n_angles == 35 and U.transfer_rms(net, other, data) == pytest.approx(want, rel=1e-6) != own
+    with pytest.raises(Exception, match="tiny has 36 texels, tiny 16; the same texels"):
+        U.transfer_rms(net, data, _tiny(rng, shape=(4, 4)))
+
+
 def test_unified_refined_encoding(rng):
     """refine_steps: the latents fitted through the frozen decoder to the samples given: the
     fit's own loss (log-whitened L2 at those samples) falls, the decoder is left as it was, the

@@ -418,6 +418,19 @@ def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5
     return rows
 
 
+def transfer_rms(model: UnifiedBTF, source, target) -> float:
+    """RMS (reflectance units) at ``target``'s configurations of the latents the encoder gives
+    from ``source``: the same texels captured on another sampling pattern (any number and
+    order of configurations). The thesis's claim that the architecture "can accommodate any
+    structure of input sampling", measured: with source = target it is the plain RMS."""
+    if source.n_texels != target.n_texels:
+        raise RigTwinError(f"transfer: {source.name} has {source.n_texels} texels, {target.name} {target.n_texels}; "
+                           "the same texels are needed on both patterns")
+    z, mu, sd = model.encode(source.values, source.light, source.view)
+    rec = model.reconstruct(z, mu, sd, target.light, target.view)
+    return float(np.sqrt(np.mean((rec - target.values) ** 2)))
+
+
 def subset_error_sources(model: UnifiedBTF, data, fraction: float = 0.2, seed: int = 0, repeats: int = 3) -> dict:
     """Where the error of encoding from a random ``fraction`` of the angles comes from: RMS at all
     configurations (reflectance units, mean of ``repeats`` draws) for
