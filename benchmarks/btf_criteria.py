@@ -11,6 +11,10 @@ thread; same arguments, same numbers).
    the default scene's 4 samples (held out): RMS at all configurations with the encoder given
    100 % and 20 % of them, against a per-material neural(8) fitted on each (all configurations,
    all texels). Target: unified <= 2 x per-material, and 20 % within 5 % of 100 % (CONVERGED).
+   Also printed: the RMS from 20 % and 50 % of the angles drawn at random or spread evenly,
+   plain and with the input weighted by density_weights (subset_study), and from the same
+   samples captured on five other patterns (TRANSFER_PATTERNS, pattern_transfer) against their
+   barycentric interpolation; --train-patterns spreads the training variants over patterns.
 
     .venv/bin/python benchmarks/btf_criteria.py [--part 1|2|all] [--out DIR]
 
@@ -230,6 +234,7 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
             "error_sources_20pct": U.subset_error_sources(net, m, 0.2, seed=seed, repeats=repeats),
             "error_by_view": error_by_view(net.reconstruct(*net.encode(m.values, m.light, m.view), m.light, m.view),
                                            m.values, m.view)}
+        row["subsets"] = subset_study(net, m, seed, repeats)
         if refine_steps:
             t1 = time.perf_counter()
             rc = U.fraction_curve(net, m, (0.2, 1.0), seed=seed, repeats=repeats, refine_steps=refine_steps)
@@ -238,12 +243,15 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
         if log:
             log(f"  {m.name}: unified {at[1.0]:.4f} (20 %: {at[0.2]:.4f}), neural8 {r_per:.4f}, pca8 {r_pca:.4f}"
                 + (f"; refined {rc[1]['rms']:.4f} (20 %: {rc[0]['rms']:.4f})" if refine_steps else ""))
+            log(f"  {m.name} from subsets, RMS over all angles' (density-weighted): " + ", ".join(
+                f"{k} {e['rms'] / at[1.0]:.2f} ({e['rms_density'] / at[1.0]:.2f})" for k, e in row["subsets"].items()))
     for name, tr in pattern_transfer(net, crop).items():
         row = res["materials"][name]
         row["transfer"] = {p: {**e, "ratio": e["rms"] / row["unified32"]} for p, e in tr.items()}
         if log:
-            log(f"  {name} encoded from other patterns, RMS here over its own (barycentric interpolation's RMS): " + ", ".join(
-                f"{p} {e['ratio']:.2f} ({e['barycentric_rms'] / row['unified32']:.2f})" for p, e in row["transfer"].items()))
+            log(f"  {name} encoded from other patterns, RMS here over its own (density-weighted; barycentric interpolation's): "
+                + ", ".join(f"{p} {e['ratio']:.2f} ({e['rms_density'] / row['unified32']:.2f}; {e['barycentric_rms'] / row['unified32']:.2f})"
+                            for p, e in row["transfer"].items()))
     if dense_views:  # the thesis's Fig. 5.7 density (Bonn: 22801 configurations; 10 % = 2280)
         for m in heldout_materials(crop, dense_views):
             curve = U.fraction_curve(net, m, DENSE_FRACTIONS, seed=seed, repeats=repeats, targets=int(len(L)))
@@ -268,11 +276,28 @@ def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_st
     return res
 
 
+def subset_study(net, m, seed=0, repeats=3):
+    """The encoder given 20 % and 50 % of sample m's configurations drawn at random (the
+    thesis) or spread evenly (unified.spread_subset), plain and density-weighted against all of
+    them (unified.density_weights): {"random20" ...: {"n_angles", "rms", "rms_density"}}, RMS at
+    all configurations, mean of ``repeats`` draws."""
+    from pipeline.btf import unified as U
+
+    out = {}
+    for subset in ("random", "spread"):
+        for f in (0.2, 0.5):
+            plain, dens = (U.fraction_curve(net, m, (f,), seed=seed, repeats=repeats, subset=subset, density=d)[0]
+                           for d in (False, True))
+            out[f"{subset}{int(f * 100)}"] = {"n_angles": plain["n_angles"], "rms": plain["rms"], "rms_density": dens["rms"]}
+    return out
+
+
 def pattern_transfer(net, crop=24, patterns=None):
     """Per held-out sample, the unified model's RMS at the thesis pattern's configurations when
     its encoder is given the sample captured on each of ``patterns`` (TRANSFER_PATTERNS), and,
     the classic answer, that capture's barycentric interpolation (in view, then light) to those
-    configurations: {sample: {pattern: {"n_configurations", "rms", "barycentric_rms"}}}."""
+    configurations, and the encoder's RMS with its input weighted by density_weights against the
+    thesis pattern: {sample: {pattern: {"n_configurations", "rms", "rms_density", "barycentric_rms"}}}."""
     from pipeline.btf import dataset as D
     from pipeline.btf import interpolate as I
     from pipeline.btf.unified import transfer_rms
@@ -290,7 +315,8 @@ def pattern_transfer(net, crop=24, patterns=None):
         for i, (s, t) in enumerate(zip(scene.samples, targets)):
             src = D.load_truth(scene, rig, i, L, V, window=crop_window(s.resolution, crop))
             bary = float(np.sqrt(np.mean((I.interpolate(src.values, W) - t.values) ** 2)))
-            out[t.name][p] = {"n_configurations": int(len(L)), "rms": transfer_rms(net, src, t), "barycentric_rms": bary}
+            out[t.name][p] = {"n_configurations": int(len(L)), "rms": transfer_rms(net, src, t),
+                              "rms_density": transfer_rms(net, src, t, density=True), "barycentric_rms": bary}
     return out
 
 

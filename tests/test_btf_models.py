@@ -533,3 +533,70 @@ def test_error_by_view_bands_and_top_share():
     np.testing.assert_allclose(e["top_share"], 4 / 4.25)  # the worst configuration of 10
     # edges short of 90 deg: the views above 60 deg fall in no band
     assert [b["n"] for b in error_by_view(rec, truth, view, edges_deg=(0, 5, 45, 60))["bands"]] == [1, 4, 1]
+
+
+def _thesis_configurations():
+    from twin.rig import DEFAULT_RIG, load_rig
+    from twin.sampling import make_pattern
+
+    return D.pattern_configurations(make_pattern("thesis"), load_rig(DEFAULT_RIG))
+
+
+def test_density_weights_undo_an_uneven_capture():
+    """A capture of the thesis pattern that keeps near-zenith views more often (10-90 % by cos^2
+    of the view angle): its plain mean of a grazing-heavy function is off the full pattern's
+    mean by 0.17; weighted by density_weights against the full pattern, by a third of that
+    (0.058 measured; the estimator smooths the density over each ball, so the bias is reduced,
+    not removed: 0.29-0.38 of the plain one over 4 seeds and k = 4-16). The full pattern
+    against itself gets weights 1."""
+    L, V = _thesis_configurations()
+    f = (1 - V[:, 2] ** 2) + 0.5 * (1 - L[:, 2] ** 2)
+    keep = np.flatnonzero(np.random.default_rng(0).random(len(V)) < 0.1 + 0.8 * V[:, 2] ** 2)
+    w = U.density_weights(L[keep], V[keep], L, V, k=8)
+    plain, weighted = abs(f[keep].mean() - f.mean()), abs(np.average(f[keep], weights=w) - f.mean())
+    assert plain > 0.15 and weighted < 0.5 * plain
+    assert w.mean() == pytest.approx(1) and w[V[keep, 2] < 0.5].mean() > 2 * w[V[keep, 2] > 0.9].mean()
+    np.testing.assert_array_equal(U.density_weights(L, V, L, V), np.ones(len(L)))
+    with pytest.raises(Exception, match="k \\(0\\) must be >= 1"):
+        U.density_weights(L, V, L, V, k=0)
+
+
+def test_spread_subset_covers_evenly():
+    """spread_subset: n distinct configurations farther apart than a random n (the thesis
+    pattern, 151: nearest pair 0.60 against 0.15 for a seeded random draw), the same for the
+    same start."""
+    L, V = _thesis_configurations()
+    s = U.spread_subset(L, V, 151, start=5)
+    r = np.sort(np.random.default_rng(0).choice(len(L), 151, replace=False))
+
+    def nearest(idx):
+        x = U._config_points(L[idx], V[idx])
+        d = np.linalg.norm(x[:, None] - x[None], axis=-1)
+        np.fill_diagonal(d, np.inf)
+        return d.min()
+
+    assert len(np.unique(s)) == 151 and 5 in s and nearest(s) > 2 * nearest(r)
+    np.testing.assert_array_equal(s, U.spread_subset(L, V, 151, start=5))
+    with pytest.raises(Exception, match="n \\(0\\) must be in 1..1510"):
+        U.spread_subset(L, V, 0)
+
+
+def test_unified_encode_with_density_weights(rng):
+    """encode(reference=...): the input as its own reference gives the plain encoding; a
+    subset's weights change the latents and the whitening (the weighted mean of its log values)."""
+    data = _tiny(rng)
+    N.set_determinism(0)
+    net = U.UnifiedBTF(U.UnifiedConfig(steps=20, m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32))
+    net.fit([data], seed=0)
+    plain = net.encode(data.values, data.light, data.view)
+    own = net.encode(data.values, data.light, data.view, reference=(data.light, data.view))
+    for a, b in zip(plain, own):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    idx = np.flatnonzero(data.view[:, 2] > 0.5)
+    idx = np.concatenate([idx, np.flatnonzero(data.view[:, 2] <= 0.5)[::3]])
+    z, mu, sd = net.encode(data.values[idx], data.light[idx], data.view[idx], reference=(data.light, data.view), density_k=4)
+    w = U.density_weights(data.light[idx], data.view[idx], data.light, data.view, k=4)
+    lg = np.log(data.values[idx] + net.eps)
+    np.testing.assert_allclose(mu, np.einsum("n,nbc->b", w, lg) / (3 * w.sum()), rtol=1e-5)
+    z0 = net.encode(data.values[idx], data.light[idx], data.view[idx])[0]
+    assert np.abs(z - z0).max() > 1e-4

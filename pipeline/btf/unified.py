@@ -36,6 +36,8 @@ from twin.errors import RigTwinError
 from .dataset import LOG_EPS, stereo_pairs
 from .neural import DECODER_HIDDEN, DECODER_WIDTH, _torch, make_decoder
 
+DENSITY_K = 16
+"""neighbours in density_weights' density estimates"""
 PERMUTATIONS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
 
 
@@ -140,14 +142,18 @@ def _modules(c: UnifiedConfig):
             """The angular MLP's weights at directions dirs (n, 4): (n, 3, m)."""
             return self.mlp(dirs).view(-1, 3, c.m)
 
-        def pool(self, values, w):
-            """values (B, n, 3) whitened, w (n, 3, m) their angles' weights -> (B, latent)."""
-            feat = torch.einsum("bnc,ncm->bcm", values, w) / values.shape[1]
+        def pool(self, values, w, cw=None):
+            """values (B, n, 3) whitened, w (n, 3, m) their angles' weights -> (B, latent);
+            cw (n,) tensor: the mean over the configurations weighted by it (density_weights)."""
+            if cw is None:
+                feat = torch.einsum("bnc,ncm->bcm", values, w) / values.shape[1]
+            else:
+                feat = torch.einsum("bnc,ncm,n->bcm", values, w, cw) / cw.sum()
             return self.head(self.act(feat.reshape(len(values), -1) + self.bias))
 
-        def forward(self, dirs, values):
+        def forward(self, dirs, values, cw=None):
             """dirs (n, 4) shared by the batch, values (B, n, 3) whitened -> (B, latent)."""
-            return self.pool(values, self.weights(dirs))
+            return self.pool(values, self.weights(dirs), cw)
 
     if c.half_vector == "none":
         return Encoder(), make_decoder(c.latent, c.width, c.hidden)
@@ -173,10 +179,50 @@ def grazing_weights(dirs, g: float):
     return w / w.mean()
 
 
-def whiten_subset(logv, idx):
-    """logv (P, B, 3) log values; statistics over the configurations idx -> (mean, std) (B,)."""
+def whiten_subset(logv, idx, cw=None):
+    """logv (P, B, 3) log values; statistics over the configurations idx -> (mean, std) (B,);
+    cw (len(idx),): the configurations' weights in them (density_weights)."""
     sub = logv[idx]
-    return sub.mean(axis=(0, 2)), np.maximum(sub.std(axis=(0, 2)), 1e-3)
+    if cw is None:
+        return sub.mean(axis=(0, 2)), np.maximum(sub.std(axis=(0, 2)), 1e-3)
+    w = np.asarray(cw, np.float64)[:, None, None] / (3 * np.sum(cw))
+    mu = np.sum(w * sub, axis=(0, 2))
+    var = np.sum(w * (sub - mu[None, :, None]) ** 2, axis=(0, 2))
+    return mu.astype(logv.dtype), np.maximum(np.sqrt(var), 1e-3).astype(logv.dtype)
+
+
+def _config_points(light, view) -> np.ndarray:
+    """(n, 6) unit light and view vectors side by side: chordal distances between configurations."""
+    return np.concatenate([np.asarray(light, np.float64), np.asarray(view, np.float64)], -1)
+
+
+def density_weights(light, view, reference_light, reference_view, k: int = DENSITY_K) -> np.ndarray:
+    """Weights (n,) at mean 1 for n input configurations (light, view) that make a mean over them
+    estimate the mean over the reference pattern's density (the one the encoder was trained on):
+    rho_reference / rho_input at each input configuration, as the ratio of the reference's to
+    the input's configurations in one ball, the one around it reaching its k-th nearest input
+    configuration (itself included; 6-D (light, view) chordal distance). The same ball for
+    both counts cancels the edge effects of a kNN density estimate near the horizon. An input
+    equal to the reference gets weights 1.
+
+    The encoder's mean over the configurations is a quadrature over the training pattern's
+    density: a capture that samples some region more densely (a farthest-point subset, another
+    pattern) shifts it. Not in the thesis."""
+    x, ref = _config_points(light, view), _config_points(reference_light, reference_view)
+    if not len(x) or not len(ref):
+        raise RigTwinError("density_weights: no input or no reference configurations")
+    if k < 1:
+        raise RigTwinError(f"density_weights: k ({k}) must be >= 1")
+
+    def d2(points):
+        return np.maximum(np.sum(x * x, 1)[:, None] + np.sum(points * points, 1)[None] - 2 * x @ points.T, 0)
+
+    d_in = d2(x)
+    r2 = np.partition(d_in, min(k, len(x)) - 1, axis=1)[:, min(k, len(x)) - 1] * (1 + 1e-9) + 1e-18
+    w = np.sum(d2(ref) <= r2[:, None], 1) / np.sum(d_in <= r2[:, None], 1)
+    if not w.any():
+        raise RigTwinError("density_weights: no reference configuration near any input configuration")
+    return w / w.mean()
 
 
 class UnifiedBTF:
@@ -285,9 +331,14 @@ class UnifiedBTF:
         return torch.mean(gw * (c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
 
     def encode(self, values, light, view, batch: int = 256, refine_steps: int = 0, refine_angles: int = 64,
-               seed: int = 0):
+               seed: int = 0, reference=None, density_k: int = DENSITY_K):
         """Latent maps of reflectance values (n, T, 3) sampled at (light, view) (n pairs, any
         n and order): (latents (T, k), mean (T,), std (T,)).
+
+        ``reference``: (light, view) of the pattern the model was trained on; the encoder's
+        mean and the whitening then weight each input configuration by ``density_weights``
+        (``density_k`` neighbours), so an input denser in some region than that pattern does
+        not count that region more. Not in the thesis.
 
         ``refine_steps`` > 0: then fit the encoder's latents to the same samples through the
         frozen decoder (Adam, lr 1e-2 with cosine decay, L2 on the log-whitened values at ``refine_angles``
@@ -300,15 +351,17 @@ class UnifiedBTF:
             raise RigTwinError(f"unified encode: refine_steps ({refine_steps}) must be >= 0 and refine_angles "
                                f"({refine_angles}) >= 1")
         lg = np.log(np.maximum(values, 0) + self.eps).astype(np.float32)
-        mu, sd = whiten_subset(lg, np.arange(len(lg)))
+        cw = None if reference is None else density_weights(light, view, *reference, k=density_k)
+        mu, sd = whiten_subset(lg, np.arange(len(lg)), cw)
         d = torch.from_numpy(stereo_pairs(light, view))
+        cwt = None if cw is None else torch.from_numpy(cw.astype(np.float32))
         gen = torch.Generator().manual_seed(int(seed))
         out = []
         for t0 in range(0, lg.shape[1], batch):
             sl = slice(t0, min(lg.shape[1], t0 + batch))
             x = torch.from_numpy(np.ascontiguousarray(np.transpose((lg[:, sl] - mu[sl][:, None]) / sd[sl][:, None], (1, 0, 2))))
             with torch.no_grad():
-                z = self.encoder(d, x)
+                z = self.encoder(d, x, cwt)
             if refine_steps:
                 w = None
                 if self.config.loss == "weighted_l2":  # the training loss's weights, ((x + eps) s)^2
@@ -387,13 +440,19 @@ def fit_latents(decoder, z, d, x, steps, n_angles, gen, w=None):
 
 
 def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), seed: int = 0,
-                   repeats: int = 1, targets: int | None = None, refine_steps: int = 0) -> list:
+                   repeats: int = 1, targets: int | None = None, refine_steps: int = 0, subset: str = "random",
+                   density: bool = False) -> list:
     """Thesis Fig. 5.7: error at all configurations of ``data`` when the encoder sees a random
     fraction of them. Per fraction: RMS in reflectance units, and mean and std over texels of
     the per-texel L1 and MSE on the preprocessed values (whitened with the full ABRDF's stats).
     ``targets``: measure the error at that many seeded random configurations instead of all
     (for dense patterns, where decoding every configuration costs minutes). ``refine_steps``:
-    the encoder's latents refined on the input subset (``UnifiedBTF.encode``)."""
+    the encoder's latents refined on the input subset (``UnifiedBTF.encode``). ``subset``:
+    random (seeded, as the thesis) or spread (``spread_subset``: a capture that covers the
+    sphere evenly with fewer configurations; from a seeded random start). ``density``: encode
+    with ``density_weights`` against all of ``data``'s configurations."""
+    if subset not in ("random", "spread"):
+        raise RigTwinError(f"fraction_curve: unknown subset {subset!r} (expected random or spread)")
     rng = np.random.default_rng([seed, 7])
     lg = np.log(np.maximum(data.values, 0) + model.eps)
     mu, sd = whiten_subset(lg, np.arange(len(lg)))
@@ -405,8 +464,10 @@ def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5
         errs, l1s, mses = [], [], []
         for _ in range(repeats):
             n = max(1, int(round(f * data.n_angles)))
-            idx = np.sort(rng.choice(data.n_angles, n, replace=False))
-            z, m, s = model.encode(data.values[idx], data.light[idx], data.view[idx], refine_steps=refine_steps, seed=seed)
+            idx = np.sort(rng.choice(data.n_angles, n, replace=False)) if subset == "random" else \
+                spread_subset(data.light, data.view, n, int(rng.integers(data.n_angles)))
+            z, m, s = model.encode(data.values[idx], data.light[idx], data.view[idx], refine_steps=refine_steps, seed=seed,
+                                   reference=(data.light, data.view) if density else None)
             rec = model.reconstruct(z, m, s, data.light[at], data.view[at])
             errs.append(float(np.sqrt(np.mean((rec - data.values[at]) ** 2))))
             pre = (np.log(rec + model.eps) - mu[:, None]) / sd[:, None]  # rec + eps = exp(.) > 0
@@ -418,15 +479,33 @@ def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5
     return rows
 
 
-def transfer_rms(model: UnifiedBTF, source, target) -> float:
+def spread_subset(light, view, n: int, start: int = 0) -> np.ndarray:
+    """Indices (sorted) of n of the configurations chosen farthest-point first from ``start``
+    (6-D chordal distance, _config_points): an even cover of the pattern's configurations."""
+    x = _config_points(light, view)
+    if not 1 <= n <= len(x):
+        raise RigTwinError(f"spread_subset: n ({n}) must be in 1..{len(x)}")
+    chosen = [int(start)]
+    d2 = np.sum((x - x[start]) ** 2, 1)
+    for _ in range(n - 1):
+        j = int(np.argmax(d2))
+        chosen.append(j)
+        d2 = np.minimum(d2, np.sum((x - x[j]) ** 2, 1))
+    return np.sort(np.array(chosen))
+
+
+def transfer_rms(model: UnifiedBTF, source, target, density: bool = False) -> float:
     """RMS (reflectance units) at ``target``'s configurations of the latents the encoder gives
     from ``source``: the same texels captured on another sampling pattern (any number and
     order of configurations). The thesis's claim that the architecture "can accommodate any
-    structure of input sampling", measured: with source = target it is the plain RMS."""
+    structure of input sampling", measured: with source = target it is the plain RMS.
+    ``density``: encode with ``density_weights`` against target's configurations (the
+    pattern the model was trained on)."""
     if source.n_texels != target.n_texels:
         raise RigTwinError(f"transfer: {source.name} has {source.n_texels} texels, {target.name} {target.n_texels}; "
                            "the same texels are needed on both patterns")
-    z, mu, sd = model.encode(source.values, source.light, source.view)
+    z, mu, sd = model.encode(source.values, source.light, source.view,
+                             reference=(target.light, target.view) if density else None)
     rec = model.reconstruct(z, mu, sd, target.light, target.view)
     return float(np.sqrt(np.mean((rec - target.values) ** 2)))
 
