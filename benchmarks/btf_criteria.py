@@ -501,10 +501,14 @@ def main(argv=None):
                 for n, v in c["materials"].items()) + f" -> {'MET' if c['met_refined'] else 'NOT MET'}")
         for n, v in c["materials"].items():
             if "transfer" in v:
-                print(f"  {n} encoded from other patterns (configurations), RMS here over its own, and the pattern's "
-                      "barycentric interpolation's RMS over it: " + ", ".join(
-                          f"{p} ({e['n_configurations']}) {e['ratio']:.2f} / {e['barycentric_rms'] / v['unified32']:.2f}"
-                          for p, e in v["transfer"].items()))
+                print(f"  {n} encoded from other patterns (configurations), RMS here over its own, density-weighted, and the "
+                      "pattern's barycentric interpolation's RMS over it: " + ", ".join(
+                          f"{p} ({e['n_configurations']}) {e['ratio']:.2f} / {e['rms_density'] / v['unified32']:.2f} / "
+                          f"{e['barycentric_rms'] / v['unified32']:.2f}" for p, e in v["transfer"].items()))
+        for n, v in c["materials"].items():
+            if "subsets" in v:
+                print(f"  {n} from subsets of the angles, RMS over all angles' (density-weighted): " + ", ".join(
+                    f"{k} {e['rms'] / v['unified32']:.2f} ({e['rms_density'] / v['unified32']:.2f})" for k, e in v["subsets"].items()))
         if "max_dense_ratio_20_to_100" in c:
             print(f"  dense pattern ({c['dense_views']} views and lights), 20%/100%: " + ", ".join(
                 f"{n} {v['dense_ratio_20_to_100']:.3f} ({v['dense_n_configurations']} configurations)" for n, v in c["materials"].items())

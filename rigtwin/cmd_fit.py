@@ -39,6 +39,10 @@ def add_parser(sub, name):
     p.add_argument("--refine-steps", type=int, default=0,
                    help="unified: refine the encoder's latents on the fitted configurations through the frozen "
                         "decoder for this many steps (0: the encoder's latents, as the thesis)")
+    p.add_argument("--density-reference", metavar="PATTERN",
+                   help="unified: weight the encoder's input configurations by their density against this "
+                        "sampling pattern of twin.sampling (the one the model was trained on, e.g. thesis), for a "
+                        "capture on another or an uneven pattern (not in the thesis; README)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -65,6 +69,18 @@ def run(args) -> int:
         raise RigTwinError(f"--refine-steps must be >= 0, got {args.refine_steps}")
     if args.refine_steps and args.model != "unified":
         raise RigTwinError("--refine-steps applies to --model unified only")
+    reference = None
+    if args.density_reference:
+        if args.model != "unified":
+            raise RigTwinError("--density-reference applies to --model unified only")
+        from twin.rig import DEFAULT_RIG, load_rig
+        from twin.sampling import make_pattern
+
+        try:
+            pattern = make_pattern(args.density_reference)
+        except RigTwinError as e:
+            raise RigTwinError(f"--density-reference: {e}") from None
+        reference = D.pattern_configurations(pattern, load_rig(DEFAULT_RIG))
     if args.truth:
         data = truth_source(args.truth, args.sample, args.pattern, args.crop)
     elif args.source:
@@ -89,7 +105,7 @@ def run(args) -> int:
         cfg["loss"] = args.loss
     m = fit_btf(data, args.model, args.latent, args.seed, args.heldout, args.train_crop or None, cfg,
                 pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty(),
-                refine_steps=args.refine_steps)
+                refine_steps=args.refine_steps, density_reference=reference)
     print(f"{args.model}({m['latent']}) on {data.name} ({data.n_angles} configurations, {data.shape[0]}x{data.shape[1]} "
           f"texels): rms {m['rms']:.4f}, held-out angles {m.get('rms_heldout_angles', float('nan')):.4f}, "
           f"1:{m['compression_ratio']:.1f}, {m['n_coefficients']} coefficients, trained in {m['train_time_s']:.1f} s")

@@ -224,6 +224,16 @@ def test_fit_btf_unified_exports_and_refines(rng, tmp_path):
     # the pretrained model's encoder on the same data: the unrefined figure is a's
     assert p["rms_unrefined"] == pytest.approx(a["rms"], rel=1e-5) and np.isfinite(p["rms"])
     assert p["rms"] != p["rms_unrefined"]
+    # density_reference: the fitted configurations against themselves are weights 1, the same
+    # figure; against a reference denser at the zenith, another one
+    tr = D.split_angles(data.n_angles, 0.2, 1)[0]
+    own = fit_btf(data, "unified", 8, seed=1, pretrained=tmp_path / "a", baselines=(),
+                  density_reference=(data.light[tr], data.view[tr]))
+    assert own["rms"] == pytest.approx(a["rms"], rel=1e-5) and own["density_reference_configurations"] == len(tr)
+    top = np.concatenate([np.arange(data.n_angles), np.flatnonzero(data.view[:, 2] > 0.8)])
+    skew = fit_btf(data, "unified", 8, seed=1, pretrained=tmp_path / "a", baselines=(),
+                   density_reference=(data.light[top], data.view[top]))
+    assert np.isfinite(skew["rms"]) and abs(skew["rms"] - a["rms"]) > 1e-6
 
 
 def test_unified_materials_per_step_splits_the_batch(rng):

@@ -60,6 +60,16 @@ def test_bad_option_value(capsys, tmp_path):
     assert code == 2 and "--n-views must be >= 1" in err[0]
 
 
+def test_fit_density_reference_named(capsys, tmp_path):
+    code, err = run(capsys, ["fit", "--truth", "scenes/default.yaml", "--model", "neural", "--density-reference",
+                             "thesis", "--out", str(tmp_path / "m")])
+    assert code == 2 and len(err) == 1 and "--density-reference applies to --model unified only" in err[0]
+    code, err = run(capsys, ["fit", "--truth", "scenes/default.yaml", "--model", "unified", "--density-reference",
+                             "spiral", "--out", str(tmp_path / "m")])
+    assert code == 2 and len(err) == 1 and "--density-reference: unknown pattern 'spiral'" in err[0]
+    assert not (tmp_path / "m").exists()
+
+
 def test_fit_refine_steps_needs_the_unified_model(capsys, tmp_path):
     code, err = run(capsys, ["fit", "--truth", "scenes/default.yaml", "--model", "neural", "--refine-steps", "5",
                              "--out", str(tmp_path / "m")])

@@ -71,13 +71,15 @@ def _linear_pca_entry(train, test, W, k, crop):
 def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int = 0, heldout: float = 0.2,
             train_crop: int | None = 32, config: dict | None = None, pretrained=None, out_dir=None,
             progress: bool = False, baselines=("pca8", "pca16", "pca32", "linear_pca8") + INTERPOLATIONS,
-            refine_steps: int = 0) -> dict:
+            refine_steps: int = 0, density_reference=None) -> dict:
     """Fit ``model`` on ``data`` and return the metrics (written to out_dir/metrics.json with the
     exported model when out_dir is given). Held-out: a seeded ``heldout`` fraction of the
     configurations, never seen by the fit. Training texels: the centred ``train_crop`` square
     (None: all); the latent maps are then inferred for every texel (thesis 4.2.3). Unified:
     ``refine_steps`` > 0 refines the encoder's latents on the fitted configurations
-    (``UnifiedBTF.encode``; ``rms_unrefined`` is the encoder's own figure)."""
+    (``UnifiedBTF.encode``; ``rms_unrefined`` is the encoder's own figure);
+    ``density_reference`` (light, view) weights the encoder's input by its density against
+    those configurations (``unified.density_weights``)."""
     if model not in MODELS:
         raise RigTwinError(f"unknown model {model!r} (expected one of: {', '.join(MODELS)})")
     if latent < 1:
@@ -148,12 +150,15 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int =
             info = net.fit([train.window(*_crop_window(data.shape, train_crop)) if train_crop else train],
                            seed=seed, progress=progress)
         t0 = time.perf_counter()
-        z, mu, sd = net.encode(train.values, train.light, train.view)
+        z, mu, sd = net.encode(train.values, train.light, train.view, reference=density_reference)
         enc_t = time.perf_counter() - t0
+        if density_reference is not None:
+            metrics["density_reference_configurations"] = int(len(density_reference[0]))
         if refine_steps:
             metrics["rms_unrefined"] = rms(net.reconstruct(z, mu, sd, train.light, train.view), train.values)
             t0 = time.perf_counter()
-            z, mu, sd = net.encode(train.values, train.light, train.view, refine_steps=refine_steps, seed=seed)
+            z, mu, sd = net.encode(train.values, train.light, train.view, refine_steps=refine_steps, seed=seed,
+                                   reference=density_reference)
             metrics.update({"refine_steps": refine_steps, "refine_time_s": time.perf_counter() - t0})
         rec = net.reconstruct(z, mu, sd, train.light, train.view)
         k = net.config.latent

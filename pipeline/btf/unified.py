@@ -36,8 +36,8 @@ from twin.errors import RigTwinError
 from .dataset import LOG_EPS, stereo_pairs
 from .neural import DECODER_HIDDEN, DECODER_WIDTH, _torch, make_decoder
 
-DENSITY_K = 16
-"""neighbours in density_weights' density estimates"""
+DENSITY_K = 6
+"""neighbours in density_weights' density estimates (6, 16 and 40 tried: README, criterion 2)"""
 PERMUTATIONS = ((0, 1, 2), (0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
 
 
