@@ -214,12 +214,16 @@ def density_weights(light, view, reference_light, reference_view, k: int = DENSI
     if k < 1:
         raise RigTwinError(f"density_weights: k ({k}) must be >= 1")
 
-    def d2(points):
-        return np.maximum(np.sum(x * x, 1)[:, None] + np.sum(points * points, 1)[None] - 2 * x @ points.T, 0)
+    def d2(rows, points):
+        return np.maximum(np.sum(rows * rows, 1)[:, None] + np.sum(points * points, 1)[None] - 2 * rows @ points.T, 0)
 
-    d_in = d2(x)
-    r2 = np.partition(d_in, min(k, len(x)) - 1, axis=1)[:, min(k, len(x)) - 1] * (1 + 1e-9) + 1e-18
-    w = np.sum(d2(ref) <= r2[:, None], 1) / np.sum(d_in <= r2[:, None], 1)
+    kk = min(k, len(x))
+    w = np.empty(len(x))
+    for a in range(0, len(x), 1024):  # 1024 rows at a time: a dense pattern's n x n would not fit
+        rows = x[a:a + 1024]
+        d_in = d2(rows, x)
+        r2 = np.partition(d_in, kk - 1, axis=1)[:, kk - 1] * (1 + 1e-9) + 1e-18
+        w[a:a + 1024] = np.sum(d2(rows, ref) <= r2[:, None], 1) / np.sum(d_in <= r2[:, None], 1)
     if not w.any():
         raise RigTwinError("density_weights: no reference configuration near any input configuration")
     return w / w.mean()
@@ -485,6 +489,8 @@ def spread_subset(light, view, n: int, start: int = 0) -> np.ndarray:
     x = _config_points(light, view)
     if not 1 <= n <= len(x):
         raise RigTwinError(f"spread_subset: n ({n}) must be in 1..{len(x)}")
+    if not 0 <= start < len(x):
+        raise RigTwinError(f"spread_subset: start ({start}) must be in 0..{len(x) - 1}")
     chosen = [int(start)]
     d2 = np.sum((x - x[start]) ** 2, 1)
     for _ in range(n - 1):
