@@ -164,7 +164,11 @@ def test_tracking_reaches_goal_within_one_tick(rig, emu):
     assert np.all(st.moving_status & ct.MS_IN_POSITION)
     assert np.all(peak <= rig.vel * bus.profile_margin * 1.01)  # the servo profile caps the speed
     assert np.all(peak > 0.5 * rig.vel)
-    assert bus.stats["retries"] == 0
+    # the emulator injects no faults, but its servos answer from a thread of this process, and a
+    # reply now and then misses the SDK's window: one retry of a polling Sync Read in 2 of 18 runs of
+    # this test alone on an idle 2-core machine (15-47 polls a run; 2026-12-18), one in a fresh-clone
+    # suite. The driver retries that (at most 2 per transaction); a lossy bus would retry every poll
+    assert bus.stats["retries"] <= 2, bus.stats
     bus.close()
 
 
