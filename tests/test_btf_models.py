@@ -567,13 +567,11 @@ def test_density_weights_undo_an_uneven_capture():
     assert plain > 0.15 and weighted < 0.5 * plain
     assert w.mean() == pytest.approx(1) and w[V[keep, 2] < 0.5].mean() > 2 * w[V[keep, 2] > 0.9].mean()
     np.testing.assert_array_equal(U.density_weights(L, V, L, V), np.ones(len(L)))
-    # the pattern with its near-zenith configurations twice (1510 + 82 inputs, in blocks of
-    # 1024 rows): a copy past the first block weighs what its original in it does, and the
-    # doubled ones about half what the rest do (0.61 measured: a ball near the doubled region's
+    # the pattern with its near-zenith configurations twice (1510 + 82 inputs): a copy weighs
+    # what its original does, and the doubled ones about half what the rest do (0.61 measured: a ball near the doubled region's
     # edge, 18 deg from the zenith, holds single configurations too)
     dup = np.flatnonzero(V[:, 2] > 0.95)
     wb = U.density_weights(L[np.r_[:len(L), dup]], V[np.r_[:len(L), dup]], L, V, k=8)
-    assert (dup < 1024).any() and len(L) >= 1024
     np.testing.assert_array_equal(wb[len(L):], wb[dup])
     rest = np.setdiff1d(np.arange(len(L)), dup)
     assert 0.45 < wb[dup].mean() / np.median(wb[rest]) < 0.75

@@ -214,16 +214,11 @@ def density_weights(light, view, reference_light, reference_view, k: int = DENSI
     if k < 1:
         raise RigTwinError(f"density_weights: k ({k}) must be >= 1")
 
-    def d2(rows, points):
-        return np.maximum(np.sum(rows * rows, 1)[:, None] + np.sum(points * points, 1)[None] - 2 * rows @ points.T, 0)
+    from scipy.spatial import cKDTree
 
-    kk = min(k, len(x))
-    w = np.empty(len(x))
-    for a in range(0, len(x), 1024):  # 1024 rows at a time: a dense pattern's n x n would not fit
-        rows = x[a:a + 1024]
-        d_in = d2(rows, x)
-        r2 = np.partition(d_in, kk - 1, axis=1)[:, kk - 1] * (1 + 1e-9) + 1e-18
-        w[a:a + 1024] = np.sum(d2(rows, ref) <= r2[:, None], 1) / np.sum(d_in <= r2[:, None], 1)
+    tree = cKDTree(x)
+    r = tree.query(x, k=[min(k, len(x))])[0][:, 0] * (1 + 1e-9) + 1e-9  # ties at the k-th count in both
+    w = cKDTree(ref).query_ball_point(x, r, return_length=True) / tree.query_ball_point(x, r, return_length=True)
     if not w.any():
         raise RigTwinError("density_weights: no reference configuration near any input configuration")
     return w / w.mean()
