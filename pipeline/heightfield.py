@@ -190,14 +190,10 @@ def _select_views(cameras, min_elevation, max_views, max_elevation=math.pi / 2):
             idx.append(i)
     if max_views is None or len(idx) <= max_views:
         return idx
+    from twin.sampling import farthest_point_order
+
     dirs = np.array(dirs)
-    chosen = [int(np.argmax(dirs[:, 2]))]
-    dmin = np.full(len(idx), np.inf)
-    while len(chosen) < max_views:
-        dmin = np.minimum(dmin, np.arccos(np.clip(dirs @ dirs[chosen[-1]], -1, 1)))
-        dmin[chosen] = -1
-        chosen.append(int(np.argmax(dmin)))
-    return [idx[i] for i in sorted(chosen)]
+    return [idx[i] for i in sorted(farthest_point_order(dirs, max_views, int(np.argmax(dirs[:, 2]))))]
 
 
 def _prepare_views(images, cameras, level_grid: TexelGrid, prefilter: bool) -> list:

@@ -99,6 +99,19 @@ def backscatter_ring(view: np.ndarray, arc: float, n: int = 4) -> np.ndarray:
     return (math.cos(arc) * v[None, :] + math.sin(arc) * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2))
 
 
+def farthest_point_order(points, n: int, start: int = 0) -> list:
+    """Indices of n of ``points`` (m, d), ``start`` first, each next one the farthest (Euclidean;
+    for unit vectors the same order as by angle) from those chosen: an even cover."""
+    x = np.asarray(points, float)
+    chosen = [int(start)]
+    d2 = np.sum((x - x[start]) ** 2, 1)
+    while len(chosen) < n:
+        j = int(np.argmax(d2))
+        chosen.append(j)
+        d2 = np.minimum(d2, np.sum((x - x[j]) ** 2, 1))
+    return chosen
+
+
 def _fibonacci(n_views=40, n_lights=None, light_azimuth_offset_deg=0.0, **_):
     views = fibonacci_hemisphere(n_views)
     lights = fibonacci_hemisphere(n_lights or n_views, math.radians(light_azimuth_offset_deg))

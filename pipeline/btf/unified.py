@@ -486,13 +486,9 @@ def spread_subset(light, view, n: int, start: int = 0) -> np.ndarray:
         raise RigTwinError(f"spread_subset: n ({n}) must be in 1..{len(x)}")
     if not 0 <= start < len(x):
         raise RigTwinError(f"spread_subset: start ({start}) must be in 0..{len(x) - 1}")
-    chosen = [int(start)]
-    d2 = np.sum((x - x[start]) ** 2, 1)
-    for _ in range(n - 1):
-        j = int(np.argmax(d2))
-        chosen.append(j)
-        d2 = np.minimum(d2, np.sum((x - x[j]) ** 2, 1))
-    return np.sort(np.array(chosen))
+    from twin.sampling import farthest_point_order
+
+    return np.sort(np.array(farthest_point_order(x, n, start)))
 
 
 def transfer_rms(model: UnifiedBTF, source, target, density: bool = False) -> float:
