@@ -6,6 +6,19 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _arrival_cache_dir(tmp_path_factory):
+    """The planner's on-disk arrival cache (twin.arrival_cache) in a folder of this test session,
+    not the user's ~/.cache: every run starts cold."""
+    old = os.environ.get("RIGTWIN_CACHE")
+    os.environ["RIGTWIN_CACHE"] = str(tmp_path_factory.mktemp("rigtwin_cache"))
+    yield
+    if old is None:
+        os.environ.pop("RIGTWIN_CACHE", None)
+    else:
+        os.environ["RIGTWIN_CACHE"] = old
+
+
 @pytest.fixture
 def rng():
     """The one seeded generator of a test (STYLE: never a default-argument generator)."""

@@ -171,14 +171,15 @@ def test_cost_matrix_is_the_cheapest_branch_pair(rig, rng):
 def test_replan_reuses_swept_arrivals(rig):
     """A second plan of the same rig in one process sweeps nothing again (arrivals cached by
     their endpoints under the rig's hash) and gives the same plan."""
+    import twin.arrivals as ta
     import twin.plan as tp
     from twin.collision import RigCollider
     from twin.sampling import make_pattern
 
     pat = make_pattern("fibonacci", n_views=6, n_lights=6)
-    tp._ARRIVAL_CACHES.pop(rig.sha256, None)
-    a = tp.make_plan(rig, pat, progress=False)
-    b = tp.make_plan(rig, pat, progress=False)
+    ta.forget_arrivals(rig)
+    a = tp.make_plan(rig, pat, progress=False, disk_cache=False)
+    b = tp.make_plan(rig, pat, progress=False, disk_cache=False)
     assert a.arrivals_swept > 0 and b.arrivals_swept == 0
     assert b.motion_time_s == a.motion_time_s and np.array_equal(a.joints, b.joints)
     assert a.collisions == b.collisions == 0 and b.min_clearance_m == a.min_clearance_m
@@ -190,7 +191,7 @@ def test_replan_reuses_swept_arrivals(rig):
 def test_detour_searches_side_by_side_equal_one_by_one(rig, rng):
     """The Realiser's batched detour searches give each blocked move the arrival plan_arrival
     (the executor's re-planning) finds for it alone."""
-    import twin.plan as tp
+    import twin.arrivals as ta
     from twin.collision import RigCollider
     from twin.motion import MoveGenerator
 
@@ -209,9 +210,9 @@ def test_detour_searches_side_by_side_equal_one_by_one(rig, rng):
         if not sw.ok:
             blocked.append((a, b, sw))
     assert not any(sw.ok for _, _, sw in blocked)
-    batch = tp._detour_arrivals(gen, col, blocked)
+    batch = ta.detour_arrivals(gen, col, blocked)
     for (a, b, _), arr in zip(blocked, batch):
-        one = tp.plan_arrival(gen, col, a, b)
+        one = ta.plan_arrival(gen, col, a, b)
         assert (one.clear, one.detour) == (arr.clear, arr.detour)
         assert all(np.array_equal(p, r) for p, r in zip(one.points, arr.points)) and len(one.points) == len(arr.points)
     assert all(arr.detour and arr.clear for arr in batch[:3])  # the crafted ones found a way round

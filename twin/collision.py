@@ -114,6 +114,7 @@ class RigCollider:
         self._ray_id = np.zeros(len(self._targets), np.int32)
         self._ray_dist = np.zeros(len(self._targets))
         self._geom_levers = self._lever_arms = None
+        self.pool = None  # twin.sweep_pool.SweepPool while start_pool is in effect
         self._init_centre_kinematics()
 
     def _init_centre_kinematics(self):
@@ -274,6 +275,40 @@ class RigCollider:
 
     def sweep_segments(self, q0, q1, clearance: bool = False, max_refine: int = 10,
                        stop_at_first: bool = False, prove: bool = True) -> list:
+        """Swept check of straight joint-space segments (``sweep_local``), spread over the
+        collider's worker processes when it has them (``start_pool``): the same results."""
+        kwargs = dict(clearance=clearance, max_refine=max_refine, stop_at_first=stop_at_first, prove=prove)
+        if self.pool is not None:
+            q0 = check_q(q0, name="q0").reshape(-1, 4)
+            q1 = check_q(q1, name="q1").reshape(-1, 4)
+            if q0.shape == q1.shape:
+                out = self.pool.sweep(self, q0, q1, self._grid_samples(q1 - q0), kwargs)
+                if out is not None:
+                    return out
+        return self.sweep_local(q0, q1, **kwargs)
+
+    def start_pool(self, workers: int | None = None):
+        """Sweep large batches in ``workers`` processes beside this one (twin.sweep_pool; default:
+        the idle cores); no-op with 0 workers."""
+        from twin.sweep_pool import SweepPool, default_workers
+
+        self.close_pool()
+        workers = default_workers() if workers is None else workers
+        if workers > 0:
+            self.pool = SweepPool(self.rig, workers)
+
+    def close_pool(self):
+        if self.pool is not None:
+            self.pool.close()
+            self.pool = None
+
+    def _grid_samples(self, dq) -> np.ndarray:
+        """Broad-phase grid samples of each segment (one per safety margin of the rig's motion)."""
+        travel = np.abs(dq) @ self.lever_arms()
+        return np.maximum(np.ceil(travel / self.safety).astype(int) + 1, 2)
+
+    def sweep_local(self, q0, q1, clearance: bool = False, max_refine: int = 10,
+                    stop_at_first: bool = False, prove: bool = True) -> list:
         """Swept check of straight joint-space segments q0[i] + s (q1[i] - q0[i]), s in [0, 1]
         (q0, q1: (m, 4) rad); one SegmentSweep per segment, each independent of the others.
 
@@ -297,8 +332,7 @@ class RigCollider:
         if q0.shape != q1.shape:
             raise RigTwinError(f"q1: expected shape {q0.shape}, got {q1.shape}")
         dq = q1 - q0
-        travel = np.abs(dq) @ self.lever_arms()
-        n = np.maximum(np.ceil(travel / self.safety).astype(int) + 1, 2)
+        n = self._grid_samples(dq)
         lip = np.abs(dq) @ self.pair_levers().T  # (m, n_pairs)
         # broad phase, level 0: each segment as one interval. Pairs proven there (or, fixed
         # relative to each other, at its start) skip the grid

@@ -110,9 +110,11 @@ class Physical:
         return {"source": self.source, "sha256": self.sha256, "name": self.name}
 
 
-def _parse(data, source: str) -> dict:
-    import colour
+def _parse(data, source: str, check_names: bool = True) -> dict:
+    if check_names:
+        import colour
 
+        references, illuminants = tuple(colour.SDS_COLOURCHECKERS), colour.SDS_ILLUMINANTS
     top = _Reader(data, "", source)
     top.check_keys({"name", "holder", "frame", "colorchecker", "spectralon", "target", "led", "camera_datasheet",
                     "processing"})
@@ -139,7 +141,7 @@ def _parse(data, source: str) -> dict:
                          ft.nums("rgb", 3, lo=0, hi=1))
     cc = top.sub("colorchecker")
     cc.check_keys({"reference", "patch_mm", "pitch_mm"})
-    ccs = ColorChecker(cc.str("reference", choices=tuple(colour.SDS_COLOURCHECKERS)),
+    ccs = ColorChecker(cc.str("reference", choices=references if check_names else None),
                        cc.num("patch_mm", MM, positive=True), cc.num("pitch_mm", MM, positive=True))
     if ccs.pitch <= ccs.patch:
         cc.fail("pitch_mm", "must exceed patch_mm")
@@ -162,7 +164,7 @@ def _parse(data, source: str) -> dict:
     le = top.sub("led")
     le.check_keys({"spectrum"})
     spectrum = le.str("spectrum")
-    if spectrum not in colour.SDS_ILLUMINANTS:
+    if check_names and spectrum not in illuminants:
         le.fail("spectrum", f"unknown illuminant {spectrum!r} (colour.SDS_ILLUMINANTS, e.g. LED-B4, D65)")
     cd = top.sub("camera_datasheet")
     cd.check_keys({"saturation_e", "read_noise_e", "read_noise_floor_e", "base_iso"})
@@ -182,11 +184,13 @@ def read_physical_yaml(path) -> tuple:
     return read_yaml(path, "the physical description", PhysicalError)
 
 
-def load_physical(path=DEFAULT_PHYSICAL) -> Physical:
-    """Load and validate a physical description (module docstring)."""
+def load_physical(path=DEFAULT_PHYSICAL, check_names: bool = True) -> Physical:
+    """Load and validate a physical description (module docstring); ``check_names=False`` leaves
+    the ColorChecker reference and the LED spectrum names unchecked against colour's datasets
+    (for readers that use neither: the planner)."""
     text, data = read_physical_yaml(path)
     return Physical(source=str(Path(path).resolve()), sha256=hashlib.sha256(text).hexdigest(),
-                    **_parse(data, Path(path).name))
+                    **_parse(data, Path(path).name, check_names))
 
 
 def extract_offset(n: int, side: float, extract: float | None) -> int:

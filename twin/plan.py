@@ -13,7 +13,6 @@ Stages (each reported in ``PlanResult.timings_s``):
 """
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
+from twin.arrivals import Arrival, arrival_cache, detour_arrivals, move_sweep, per_arrival_min, plan_arrival  # noqa: F401
 from twin.kinematics import config_solutions, directions_from_joints, is_zenith
 from twin.motion import MoveGenerator, limit_ratios_fd, phase_sync_duration, sample_moves
 from twin.ordering import branch_representatives, choose_solutions, cost_matrix, solve_path
@@ -78,6 +78,7 @@ class PlanResult:
     repaired_moves: int  # arrivals that needed a detour around a collision
     move_min_clearance: np.ndarray  # (n,) min clearance during each arrival, m
     timings_s: dict = field(default_factory=dict)
+    sweep_workers: int = 0  # worker processes that shared the swept checks (twin.sweep_pool)
     calibration_stages: list = field(default_factory=list)  # twin.calibration_plan.plan_calibration
     tsp_method: str = "elkai"
     arrivals_swept: int = 0  # arrivals swept by this plan (the others came from the per-rig cache)
@@ -261,11 +262,13 @@ class Realiser:
         self.gen = MoveGenerator.for_rig(rig)
         self.cache = {} if cache is None else cache
         self.swept = 0  # arrivals swept by this realiser (cache misses)
+        self.used = {}  # keys of the arrivals asked for, in order (dict as an ordered set)
 
     def arrivals(self, path):
         """Arrivals between consecutive rows of path (n, 4): the straight moves not in the cache
         are swept in one batch (RigCollider.sweep_segments), detours only where one collides."""
         keys = [(a.tobytes(), b.tobytes()) for a, b in zip(path[:-1], path[1:])]
+        self.used.update(dict.fromkeys(keys))
         todo = {}
         for key, a, b in zip(keys, path[:-1], path[1:]):
             if key not in self.cache:
@@ -280,7 +283,7 @@ class Realiser:
                 else:
                     blocked.append((key, (qa, qb, sw)))
             if blocked:
-                arrs = _detour_arrivals(self.gen, self.collider, [x for _, x in blocked])
+                arrs = detour_arrivals(self.gen, self.collider, [x for _, x in blocked])
                 self.cache.update((key, arr) for (key, _), arr in zip(blocked, arrs))
             self.swept += len(todo)
         return [self.cache[k] for k in keys]
@@ -338,185 +341,35 @@ def azimuth_sorted_order(configs):
     return sorted(range(len(configs)), key=key)
 
 
-class Arrival:
-    """The move(s) from one stop to the next: one straight segment, or a detour through corners
-    of the joint-space box spanned by the two stops when the straight one collides. Durations
-    are the closed form (twin.motion.phase_sync_duration, Ruckig's to 1e-9 s); the Ruckig
-    segments are built when first asked for (only the moves that will be run need them)."""
+# patterns of this many (view, light) pairs or more are swept with worker processes (make_plan):
+# a worker's start (about a second of another core) pays off above a few hundred moves
+POOL_MIN_CONFIGS = 300
 
-    def __init__(self, gen, points, sweeps, detour: bool, clear: bool):
-        self._gen, self.points = gen, [np.asarray(p, float) for p in points]  # start, ..., end
-        self.sweeps, self.detour, self.clear = sweeps, detour, clear
-        d = np.array([b - a for a, b in zip(self.points[:-1], self.points[1:])])
-        self.durations = phase_sync_duration(d, gen.vel, gen.acc, gen.jerk)
-        self._segments = None
-
-    @classmethod
-    def straight(cls, gen, a, b, sweep):
-        return cls(gen, [a, b], [sweep], False, sweep.ok)
-
-    @property
-    def segments(self) -> list:
-        if self._segments is None:
-            self._segments = [self._gen.move(a, b) for a, b in zip(self.points[:-1], self.points[1:])]
-        return self._segments
-
-    @property
-    def duration(self) -> float:
-        return float(self.durations.sum())
-
-
-def detour_paths(a, b, vel, acc, jerk):
-    """Waypoint lists (ending with b) around a straight move a -> b, shortest first: through one
-    corner of the box spanned by a and b (some joints move first), then one joint at a time in
-    every order."""
-    n = len(a)
-    paths = []
-    for mask in range(1, 2 ** n - 1):
-        sel = np.array([(mask >> k) & 1 for k in range(n)], bool)
-        paths.append([np.where(sel, b, a), b])
-    for perm in itertools.permutations(range(n)):
-        w, pts = a.copy(), []
-        for k in perm:
-            w = w.copy()
-            w[k] = b[k]
-            pts.append(w)
-        paths.append(pts)
-    uniq, seen = [], set()
-    for pts in paths:
-        pts = [p for i, p in enumerate(pts) if not np.array_equal(p, a if i == 0 else pts[i - 1])]
-        key = b"".join(p.tobytes() for p in pts)
-        if key not in seen and len(pts) > 1:
-            seen.add(key)
-            uniq.append(pts)
-    if not uniq:  # a and b differ in one joint only: no corner to go through
-        return []
-    ends = np.vstack([p for pts in uniq for p in pts])
-    starts = np.vstack([q for pts in uniq for q in [a] + pts[:-1]])
-    seg = phase_sync_duration(ends - starts, vel, acc, jerk)  # all legs of all paths at once
-    totals = np.add.reduceat(seg, np.cumsum([0] + [len(pts) for pts in uniq[:-1]]))
-    return [uniq[i] for i in np.argsort(totals, kind="stable")]
-
-
-@dataclass
-class MoveSweep:
-    """Swept check of one move (distances in m, times in s from the move's start)."""
-
-    n_collisions: int  # runs of samples closer than the safety margin
-    first: dict | None  # {"t", "geom1", "geom2", "dist"} of the first colliding sample
-    min_clearance_m: float  # smallest distance found (capped at the cap the sweep used)
-    min_clearance_t: float | None
-    min_clearance_q: np.ndarray | None
-    n_samples: int
-
-
-def _profile_time(mv, s_values):
-    """Times at which the straight move ``mv`` reaches path parameters ``s_values``."""
-    dq = np.abs(mv.q1 - mv.q0)
-    k = int(np.argmax(dq))
-    if dq[k] == 0:
-        return np.zeros_like(s_values)
-    tt = np.linspace(0.0, mv.duration, 512)
-    prog = (mv.sample(tt)[0][:, k] - mv.q0[k]) / (mv.q1[k] - mv.q0[k])
-    return np.interp(s_values, np.maximum.accumulate(prog), tt)
-
-
-def _move_sweep(mv, sw) -> MoveSweep:
-    """A SegmentSweep of the straight move ``mv`` (RigCollider.sweep_segments) with the times of
-    its first collision and its closest approach on the move's profile."""
-    first = None
-    if sw.first is not None:
-        s_hit, (g1, g2), dist = sw.first
-        first = {"t": float(_profile_time(mv, np.array([s_hit]))[0]), "geom1": g1, "geom2": g2, "dist": dist}
-    found = sw.min_clearance_s is not None
-    return MoveSweep(sw.n_collisions, first, sw.min_clearance_m,
-                     float(_profile_time(mv, np.array([sw.min_clearance_s]))[0]) if found else None,
-                     (mv.q0 + sw.min_clearance_s * (mv.q1 - mv.q0)) if found else None, sw.n_samples)
-
-
-def plan_arrival(gen, collider, a, b) -> Arrival:
-    """Straight move a -> b if its sweep is clear, else the shortest clear detour. Sweeps here only
-    look for collisions (``clearance=False``); the clearance of the chosen moves is measured once
-    at the end."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    sw = collider.sweep_segments(a[None], b[None], stop_at_first=True)[0]
-    return Arrival.straight(gen, a, b, sw) if sw.ok else _detour_arrivals(gen, collider, [(a, b, sw)])[0]
-
-
-def _detour_search(gen, a, b, sw):
-    """The shortest detour a -> b whose legs all sweep clear; the blocked straight move if none.
-    A generator: yields each leg (p0, p1) to sweep and is sent its SegmentSweep (so that the
-    searches of many arrivals share batches); returns the Arrival. Legs are tried in order of the
-    paths, each once (paths share their first legs), up to a path's first collision."""
-    legs = {}
-    for pts in detour_paths(a, b, gen.vel, gen.acc, gen.jerk):
-        sws = []
-        for p0, p1 in zip([a] + pts[:-1], pts):
-            key = (p0.tobytes(), p1.tobytes())
-            if key not in legs:
-                legs[key] = yield p0, p1
-            sws.append(legs[key])
-            if not sws[-1].ok:
-                break
-        else:
-            return Arrival(gen, [a] + pts, sws, True, True)
-    return Arrival(gen, [a, b], [sw], False, False)
-
-
-def _detour_arrivals(gen, collider, blocked) -> list:
-    """Detour searches (_detour_search) of the blocked straight moves [(a, b, sweep), ...] run
-    side by side: each round sweeps every search's next leg in one batch. The result of each is
-    the one a search on its own gives (a segment's sweep does not depend on its batch)."""
-    searches = [_detour_search(gen, a, b, sw) for a, b, sw in blocked]
-    out, pending = [None] * len(searches), {}
-
-    def step(i, value):
-        try:
-            pending[i] = searches[i].send(value)
-        except StopIteration as done:
-            out[i] = done.value
-
-    for i in range(len(searches)):
-        step(i, None)
-    while pending:
-        todo, pending = pending, {}
-        p0, p1 = (np.array(x) for x in zip(*todo.values()))
-        for i, res in zip(todo, collider.sweep_segments(p0, p1, stop_at_first=True)):
-            step(i, res)
-    return out
-
-
-def _per_arrival_min(arrivals, sweeps):
-    out, k = [], 0
-    for arr in arrivals:
-        n = len(arr.segments)
-        out.append(min(sw.min_clearance_m for sw in sweeps[k:k + n]))
-        k += n
-    return np.array(out)
-
-
-_ARRIVAL_CACHES = {}  # rig sha256 -> {(q_from bytes, q_to bytes): Arrival}
-# arrivals kept per rig before the cache is cleared: about 2 kB each with their Ruckig segments;
-# the thesis plan sweeps about 3,000
-ARRIVAL_CACHE_MAX = 50_000
-
-
-def _arrival_cache(rig) -> dict:
-    """Swept arrivals of earlier plans of this rig in this process (moves are keyed by their
-    endpoints; the rig's hash covers its geometry, limits and safety margin)."""
-    cache = _ARRIVAL_CACHES.setdefault(rig.sha256, {})
-    if len(cache) > ARRIVAL_CACHE_MAX:
-        cache.clear()
-    return cache
-
-
-def make_plan(rig, pattern, tsp_method="elkai", progress=True, collider=None) -> PlanResult:
+def make_plan(rig, pattern, tsp_method="elkai", progress=True, collider=None, workers=None,
+              disk_cache=True) -> PlanResult:
+    """Plan ``pattern`` on ``rig`` (module docstring). ``workers``: processes beside this one that
+    share the swept checks of patterns of POOL_MIN_CONFIGS direction pairs or more
+    (twin.sweep_pool; None: the idle cores, 0: none). Without a ``collider`` the plan reuses the
+    arrivals swept by earlier plans of the rig: this process's, and with ``disk_cache`` those of
+    earlier runs (twin.arrival_cache). The plan is the same either way."""
     from twin.collision import RigCollider
 
-    timings = {}
-    t0 = time.perf_counter()
     own_collider = collider is None
     collider = collider or RigCollider(rig)
+    pairs = sum(len(x) for x in pattern.lights)
+    start = collider.pool is None and workers != 0 and pairs >= POOL_MIN_CONFIGS
+    if start:  # the workers start while the configurations, the cost matrix and the TSP are computed
+        collider.start_pool(workers)
+    try:
+        return _make_plan(rig, pattern, tsp_method, progress, collider, own_collider, disk_cache)
+    finally:
+        if start:
+            collider.close_pool()
+
+
+def _make_plan(rig, pattern, tsp_method, progress, collider, own_collider, disk_cache) -> PlanResult:
+    timings = {}
+    t0 = time.perf_counter()
     bar = tqdm(total=len(pattern.views), desc="configurations", unit="view", disable=not progress, leave=False)
     configs, removed = enumerate_configurations(rig, pattern, collider, bar)
     bar.close()
@@ -535,7 +388,9 @@ def make_plan(rig, pattern, tsp_method="elkai", progress=True, collider=None) ->
     # real duration in the cost matrix and the TSP is solved again (lazily, a few rounds). Large
     # patterns are ordered view by view instead, in one round.
     t0 = time.perf_counter()
-    real = Realiser(rig, configs, collider, _arrival_cache(rig) if own_collider else None)
+    gen = MoveGenerator.for_rig(rig)
+    cache = arrival_cache(rig, gen if disk_cache else None) if own_collider else None
+    real = Realiser(rig, configs, collider, cache)
     best_run = None
     bar = tqdm(total=len(configs), desc="moves + swept check", unit="move", disable=not progress, leave=False)
     t_tsp = 0.0
@@ -560,6 +415,10 @@ def make_plan(rig, pattern, tsp_method="elkai", progress=True, collider=None) ->
             break
     bar.close()
     _, order, joints, arrivals = best_run
+    if cache is not None and disk_cache and real.swept:
+        from twin import arrival_cache as disk
+
+        disk.save(rig, cache, first=real.used)
     # the feedback loop alternates the two: its TSP solves and its moves + swept checks
     timings["order_tsp"] = t_tsp
     timings["moves_and_sweep"] = time.perf_counter() - t0 - t_tsp
@@ -578,13 +437,13 @@ def make_plan(rig, pattern, tsp_method="elkai", progress=True, collider=None) ->
     first = None
     hit = [i for i, s in enumerate(proofs) if s.n_collisions]
     if hit:
-        sw = _move_sweep(moves[hit[0]], proofs[hit[0]])
+        sw = move_sweep(moves[hit[0]], proofs[hit[0]])
         first = dict(sw.first, t=clock[hit[0]] + sw.first["t"])
     best = (rig.geometry.clearance_probe, 0.0, rig.home)  # nothing came within the probe
     near = [i for i, s in enumerate(segs) if s.min_clearance_s is not None]
     if near:
         i = min(near, key=lambda k: segs[k].min_clearance_m)  # the first of equal minima
-        sw = _move_sweep(moves[i], segs[i])
+        sw = move_sweep(moves[i], segs[i])
         best = (sw.min_clearance_m, clock[i] + sw.min_clearance_t, sw.min_clearance_q)
     timings["clearance_sweep"] = time.perf_counter() - t0
 
@@ -618,8 +477,9 @@ def make_plan(rig, pattern, tsp_method="elkai", progress=True, collider=None) ->
         min_clearance_t=float(best[1]), min_clearance_q=np.asarray(best[2]),
         sweep_samples=int(sum(s.n_samples for s in segs)), limit_ratios=ratios, trajectory=traj,
         timeline=timeline, calibration_motion_s=float(np.sum(cal)), repaired_moves=detoured,
-        move_min_clearance=_per_arrival_min(arrivals, segs),
-        timings_s=timings, tsp_method=tsp_method, arrivals_swept=real.swept, calibration_stages=cal_stages,
+        move_min_clearance=per_arrival_min(arrivals, segs),
+        timings_s=timings, sweep_workers=len(collider.pool.workers) if collider.pool and collider.pool.batches else 0,
+        tsp_method=tsp_method, arrivals_swept=real.swept, calibration_stages=cal_stages,
     )
 
 
@@ -631,4 +491,5 @@ def _target_distance(rig):
     from twin.physical import DEFAULT_PHYSICAL, load_physical
 
     p = Path(rig.source).resolve().parent / "physical.yaml"
-    return load_physical(p if p.is_file() else DEFAULT_PHYSICAL).target.distance
+    # the colour names are checked where they are used: colour's import alone takes 1-3 s
+    return load_physical(p if p.is_file() else DEFAULT_PHYSICAL, check_names=False).target.distance
