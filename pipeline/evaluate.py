@@ -52,6 +52,7 @@ import numpy as np
 
 from twin import fileio
 from twin.errors import RigTwinError
+from twin.kinematics import camera_centre
 
 EVAL_KEYS = ("focal_rel_err", "principal_point_err_px", "reproj_rms_px", "pose_rot_err_deg", "pose_trans_err_mm",
              "frame_detect_failures", "colour_deltaE2000_mean", "colour_deltaE2000_max", "reflectance_rel_rms",
@@ -75,7 +76,7 @@ def camera_from_world(rvec, tvec):
     import cv2
 
     R, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))
-    return R, -R.T @ np.asarray(tvec, float).reshape(3)
+    return R, camera_centre(R, tvec)
 
 
 def _project(points, K, dist, R_cw, t):

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.errors import RigTwinError
+from twin.kinematics import camera_centre
 
 # thesis 3.1.1: camera distance to the sample centre
 CAMERA_DISTANCE_M = 0.902
@@ -149,7 +150,7 @@ def expected_ellipses(targets: FrameTargets, K, dist, rvec, tvec) -> tuple:
 
     out = project_points(targets.outlines(), K, dist, rvec, tvec)
     R, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3))
-    C = -R.T @ np.asarray(tvec, float).reshape(3)
+    C = camera_centre(R, tvec)
     facing = (C - targets.world)[:, 2] > 0
     cen = np.full((len(out), 2), np.nan)
     axes = np.full((len(out), 2), np.nan)
@@ -498,7 +499,7 @@ def _solve(obj, img, K, dist):
         rvs, tvs = [], []
     for rv, tv in zip(rvs, tvs):
         R, _ = cv2.Rodrigues(rv)
-        Cw = -R.T @ tv.ravel()
+        Cw = camera_centre(R, tv)
         if Cw[2] <= float(obj[:, 2].max()):
             continue  # camera below the frame: the mirrored IPPE solution
         e = np.sqrt(np.mean(np.sum((project_points(obj, K, dist, rv, tv) - img) ** 2, 1)))
@@ -557,7 +558,7 @@ def pose_errors(rvec, tvec, C_true, R_true) -> tuple:
     import cv2
 
     Rcw, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3))
-    C = -Rcw.T @ np.asarray(tvec, float).reshape(3)
+    C = camera_centre(Rcw, tvec)
     dR = Rcw @ np.asarray(R_true, float)
     ang = math.acos(max(-1.0, min(1.0, (np.trace(dR) - 1) / 2)))
     return ang, float(np.linalg.norm(C - np.asarray(C_true, float)))

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.errors import RigTwinError
+from twin.kinematics import camera_centre
 
 from .grid import TexelGrid
 
@@ -93,7 +94,7 @@ def _camera_centre(rvec, tvec) -> np.ndarray:
     import cv2
 
     R, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3))
-    return -R.T @ np.asarray(tvec, float).reshape(3)
+    return camera_centre(R, tvec)
 
 
 def _project_remap(image, K, dist, rvec, tvec, points) -> np.ndarray:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from twin.errors import RigTwinError
+from twin.kinematics import camera_centre
 
 
 def light_position(rig, joints) -> np.ndarray:
@@ -65,7 +66,7 @@ def fit_led_profile(rgb, K, dist, rvec, tvec, joints, rig, mask, plane_z: float 
                               np.asarray(dist, float)).reshape(-1, 2)
     R, _ = cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))
     t = np.asarray(tvec, float).reshape(3)
-    C = -R.T @ t
+    C = camera_centre(R, t)
     rays = np.column_stack([und, np.ones(len(und))]) @ R  # world directions (R^T d)
     s = (plane_z - C[2]) / rays[:, 2]
     P = C + s[:, None] * rays

@@ -146,3 +146,9 @@ def rvec_tvec(C, R):
     Rcw = R.T
     rvec, _ = cv2.Rodrigues(Rcw)
     return rvec.ravel(), -Rcw @ C
+
+
+def camera_centre(R, t) -> np.ndarray:
+    """World position (3,) of a camera with OpenCV extrinsics x_cam = R x_world + t (R
+    camera-from-world, t the translation): C = -R^T t. The inverse of ``rvec_tvec``'s tvec."""
+    return -np.asarray(R, float).T @ np.asarray(t, float).reshape(3)
