@@ -11,7 +11,8 @@ finds them in one linear camera-RGB image:
    component an ellipse (``cv2.fitEllipse``) on the contour at half the component's own peak
    excess (so every blob gets its own threshold, whatever its lighting).
 3. Rejection by fit quality (IoU of the fitted ellipse with the half-peak region) and by an
-   axis-length prior: the camera is ``distance_m`` (902 mm) from the holder centre, so a target's
+   axis-length prior: the camera is ``distance_m`` (the rig description's camera arm distance, 902 mm
+   on the UCL rig) from the holder centre, so a target's
    projected major semi-axis lies between f b / D and f a / D (a, b the target's semi-axes along
    and across its side, D within +-10 %), its minor one below f b / D; with a nominal pose, each
    target's own projected ellipse is the prior.
@@ -45,8 +46,24 @@ import numpy as np
 from twin.errors import RigTwinError
 from twin.kinematics import camera_centre
 
-# thesis 3.1.1: camera distance to the sample centre
-CAMERA_DISTANCE_M = 0.902
+# ---------------------------------------------------------------------------------------------
+# candidate thresholds (_candidates); A, B are the targets' nominal projected semi-axes f a / D, f b / D
+
+MAD_TO_SIGMA = 1.4826  # the standard deviation of Gaussian noise per median absolute deviation
+NOISE_SIGMAS = 6.0  # low threshold on the green excess: this many noise sigmas, so noise alone makes no blob
+PEAK_PERCENTILE = 99.5  # the image's peak green excess (over chromatic pixels), robust to a few hot pixels
+PEAK_FRACTION = 0.05  # low threshold: at least this fraction of that peak (faint halos and reflections stay out)
+EPS = 1e-12  # floor of divisors and of the low threshold (an all-black image)
+OPEN_MIN_AREA_PX = 8  # a 2 x 2 opening removes speckle only where the smallest blob kept is larger than this
+AREA_MARGIN = 2.5  # largest blob area: AREA_MARGIN x AXIS_HI x pi A B (blur tails grow a blob; 2 merged are larger)
+WINDOW_MARGIN_PX = 6  # crop around a component's box: room for the dilations and the ring below
+BLOB_PEAK_PERCENTILE = 95  # a blob's own peak excess, robust to its brightest pixels
+HALF_LEVEL = 0.5  # the outline is the contour at this fraction of the blob's own peak (its half-peak region)
+FIT_MIN_POINTS = 5  # cv2.fitEllipse needs at least 5 contour points
+MIN_FIT_MINOR_PX = 2.5  # smaller minor semi-axes (thin, grazing blobs): moments instead of a fit, no IoU test
+AXIS_HI = 1.25  # axis prior, upper factor: the distance within +-10 % (1 / 0.9 = 1.11) plus blur and fit growth
+AXIS_LO = 0.75  # axis prior, lower factor: a major semi-axis is at least B, less the distance's 10 % and blur shrink
+AXIS_SLACK_PX = 1.0  # axis prior, absolute slack (px): on small blobs the contour's pixel steps dominate the factors
 
 
 class FrameError(RigTwinError):
@@ -186,7 +203,9 @@ def _neutral_ratio(rgb) -> float:
     return float(np.median(G[m] / rb[m]))
 
 
-def _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, max_iou_reject, weight="green"):
+def _candidates(rgb, rho, f_px, targets, distance_m, *, chroma_min, min_area_px, max_iou_reject, weight="green"):
+    """Green blobs of the image: ([(u, v, major, minor, iou, weight)], [(u, v, why)] rejected); module
+    docstring, steps 1 to 3 (the constants above)."""
     import cv2
 
     G = rgb[..., 1].astype(np.float64)
@@ -194,16 +213,16 @@ def _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, ma
     e = G - rho * rb
     # noise of e from the darkest half of the image (MAD), the floor of the low threshold
     d = e[G <= np.median(G)]
-    sig = 1.4826 * float(np.median(np.abs(d - np.median(d)))) if d.size else 0.0
-    chroma = G > chroma_min * rho * np.maximum(rb, 1e-12)
-    peak = float(np.percentile(e[chroma], 99.5)) if chroma.any() else 0.0
-    t_low = max(6.0 * sig, 0.05 * peak, 1e-12)
+    sig = MAD_TO_SIGMA * float(np.median(np.abs(d - np.median(d)))) if d.size else 0.0
+    chroma = G > chroma_min * rho * np.maximum(rb, EPS)
+    peak = float(np.percentile(e[chroma], PEAK_PERCENTILE)) if chroma.any() else 0.0
+    t_low = max(NOISE_SIGMAS * sig, PEAK_FRACTION * peak, EPS)
     mask = (chroma & (e > t_low)).astype(np.uint8)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) if min_area_px > 8 else mask
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8)) if min_area_px > OPEN_MIN_AREA_PX else mask
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     a, b = targets.semi_axes
     A, B = f_px * a / distance_m, f_px * b / distance_m
-    max_area = 2.5 * math.pi * A * B * 1.25
+    max_area = AREA_MARGIN * math.pi * A * B * AXIS_HI
     H, W = G.shape
     out, rejected = [], []
     for k in range(1, n):
@@ -213,12 +232,12 @@ def _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, ma
         if area > max_area:
             rejected.append((x0 + w / 2, y0 + h / 2, f"area {area} px > {max_area:.0f} (axis prior)"))
             continue
-        g = 6
+        g = WINDOW_MARGIN_PX
         xa, ya, xb, yb = max(0, x0 - g), max(0, y0 - g), min(W, x0 + w + g), min(H, y0 + h + g)
         sub_lab = lab[ya:yb, xa:xb] == k
         sub_e = e[ya:yb, xa:xb]
-        pk = float(np.percentile(sub_e[sub_lab], 95))
-        half = (sub_e > 0.5 * pk) & cv2.dilate(sub_lab.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        pk = float(np.percentile(sub_e[sub_lab], BLOB_PEAK_PERCENTILE))
+        half = (sub_e > HALF_LEVEL * pk) & cv2.dilate(sub_lab.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
         cs, _ = cv2.findContours(half.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         if not cs:
             continue
@@ -237,11 +256,11 @@ def _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, ma
             continue
         u, v = float((wgt * uu).sum() / s) + xa, float((wgt * vv).sum() / s) + ya
         fitted = False
-        if len(c) >= 5:
+        if len(c) >= FIT_MIN_POINTS:
             (ex, ey), (d1, d2), ang = cv2.fitEllipse(c.astype(np.float32))
             # the half-level contour runs along pixel centres: add half a pixel to the axes
             maj, mnr = max(d1, d2) / 2 + 0.5, min(d1, d2) / 2 + 0.5
-            fitted = mnr >= 2.5
+            fitted = mnr >= MIN_FIT_MINOR_PX
         if fitted:
             fill = np.zeros(half.shape, np.uint8)
             cv2.ellipse(fill, ((float(ex), float(ey)), (float(d1 + 1), float(d2 + 1)), float(ang)), 1, -1)
@@ -253,17 +272,18 @@ def _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, ma
             wp = np.clip(wgt, 0, None)
             du, dv = uu + xa - u, vv + ya - v
             cov = np.array([[np.sum(wp * du * du), np.sum(wp * du * dv)], [np.sum(wp * du * dv), np.sum(wp * dv * dv)]])
-            ev = np.linalg.eigvalsh(cov / max(wp.sum(), 1e-12))
+            ev = np.linalg.eigvalsh(cov / max(wp.sum(), EPS))
             maj, mnr = 2 * math.sqrt(max(ev[1], 0)), 2 * math.sqrt(max(ev[0], 0))
             iou = 1.0
         why = ""
-        if maj > 1.25 * A + 1.0:
-            why = f"major semi-axis {maj:.1f} px > {1.25 * A + 1:.1f} (axis prior)"
-        elif maj < 0.75 * B - 1.0:
-            why = f"major semi-axis {maj:.1f} px < {0.75 * B - 1:.1f} (axis prior)"
-        elif mnr > 1.25 * B + 1.0:
-            why = f"minor semi-axis {mnr:.1f} px > {1.25 * B + 1:.1f} (axis prior)"
-        elif mnr >= 2.5 and iou < max_iou_reject:
+        maj_hi, maj_lo, mnr_hi = AXIS_HI * A + AXIS_SLACK_PX, AXIS_LO * B - AXIS_SLACK_PX, AXIS_HI * B + AXIS_SLACK_PX
+        if maj > maj_hi:
+            why = f"major semi-axis {maj:.1f} px > {maj_hi:.1f} (axis prior)"
+        elif maj < maj_lo:
+            why = f"major semi-axis {maj:.1f} px < {maj_lo:.1f} (axis prior)"
+        elif mnr > mnr_hi:
+            why = f"minor semi-axis {mnr:.1f} px > {mnr_hi:.1f} (axis prior)"
+        elif mnr >= MIN_FIT_MINOR_PX and iou < max_iou_reject:
             why = f"ellipse fit IoU {iou:.2f} < {max_iou_reject}"
         if why:
             rejected.append((u, v, why))
@@ -390,7 +410,7 @@ def _assign_geometric(U, Xw, K, side_len_px):
 
 
 def detect_frame_targets(rgb, K, dist, expected_px=None, *, targets: FrameTargets | None = None, scene=None,
-                         nominal=None, distance_m: float = CAMERA_DISTANCE_M, neutral_ratio: float | None = None,
+                         nominal=None, distance_m: float, neutral_ratio: float | None = None,
                          chroma_min: float = 1.4, min_area_px: int = 3, min_iou: float = 0.6,
                          min_targets: int = 6, gate_px: float | None = None,
                          centre_weight: str = "green") -> FrameDetection:
@@ -426,7 +446,8 @@ def detect_frame_targets(rgb, K, dist, expected_px=None, *, targets: FrameTarget
     except FrameError as e:
         return fail(str(e))
     f_px = 0.5 * (K[0, 0] + K[1, 1])
-    cand, rejected = _candidates(rgb, rho, chroma_min, f_px, targets, distance_m, min_area_px, min_iou, centre_weight)
+    cand, rejected = _candidates(rgb, rho, f_px, targets, distance_m, chroma_min=chroma_min, min_area_px=min_area_px,
+                                 max_iou_reject=min_iou, weight=centre_weight)
     exp_axes = None
     if nominal is not None:
         e_c, exp_axes, _ = expected_ellipses(targets, K, dist, *nominal)

@@ -135,7 +135,8 @@ def _frame_pose(rgb, joints, K, dist, rig, phys, ellipse_bias):
     from pipeline.frame import FrameError, FrameTargets, detect_frame_targets, estimate_pose, nominal_pose
 
     targets = FrameTargets.from_physical(phys)
-    det = detect_frame_targets(rgb, K, dist, targets=targets, nominal=nominal_pose(rig, joints))
+    det = detect_frame_targets(rgb, K, dist, targets=targets, nominal=nominal_pose(rig, joints),
+                               distance_m=rig.arms["camera"].distance)
     rec = {"ok": bool(det.ok), "n_found": int(det.n_found), "reason": det.reason,
            "status": list(det.status)}
     if not det.ok:

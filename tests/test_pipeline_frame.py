@@ -16,6 +16,15 @@ SS = 4
 GREEN, ALU = np.array([0.2, 0.8, 0.25]), np.array([0.05, 0.09, 0.05])  # camera RGB: G ~ 1.9 mean(R, B) on grey
 
 
+def _camera_distance():
+    from twin.rig import load_rig
+
+    return load_rig().arms["camera"].distance  # the rig description's (902 mm)
+
+
+CAM_D = _camera_distance()
+
+
 @pytest.fixture(scope="module")
 def targets():
     from twin.scene import load_scene
@@ -23,7 +32,7 @@ def targets():
     return FrameTargets.from_scene(load_scene())
 
 
-def _pose(az_deg, el_deg, dist_m=0.902, roll=0.0):
+def _pose(az_deg, el_deg, dist_m=CAM_D, roll=0.0):
     """rvec, tvec of a camera at azimuth/elevation looking at the holder centre (twin axes)."""
     import cv2
 
@@ -78,7 +87,7 @@ def test_detection_and_pose(targets, az, el, rng):
     img = _draw(targets, rv, tv, noise=0.002, rng=rng)
     # the prior: a nominal pose 0.3 deg off in azimuth (a few px), as from the commanded joints
     nominal = _pose(az + 0.3, el - 0.2)[:2]
-    det = detect_frame_targets(img, K, DIST, targets=targets, nominal=nominal)
+    det = detect_frame_targets(img, K, DIST, targets=targets, distance_m=CAM_D, nominal=nominal)
     assert det.ok and det.n_found == 12, det.status
     # centroid of the area-integrated ellipse: exact up to the drawing's quantisation and the
     # noise (0.002 against a 0.6 contrast): a few hundredths of a pixel
@@ -95,7 +104,7 @@ def test_detection_and_pose(targets, az, el, rng):
 
 def test_without_prior_up_to_the_frame_symmetry(targets):
     rv, tv, C, R = _pose(30, 45)
-    det = detect_frame_targets(_draw(targets, rv, tv), K, DIST, targets=targets)
+    det = detect_frame_targets(_draw(targets, rv, tv), K, DIST, targets=targets, distance_m=CAM_D)
     assert det.ok and det.symmetric_ambiguity and det.n_found == 12
     truth = _true_centroids(targets, rv, tv)
     # the labels are one of the 4 rotations by 3 targets (90 degrees) of the true ones
@@ -126,12 +135,12 @@ def test_green_blobs_in_the_sample_region_are_not_targets(targets):
     blobs = [(0.0, 0.0, 0.003), (0.03, -0.02, 0.0035), (-0.04, 0.035, 0.003), (0.02, 0.04, 0.008)]
     img = _draw(targets, rv, tv, extra_blobs=blobs)
     truth = _true_centroids(targets, rv, tv)
-    det = detect_frame_targets(img, K, DIST, targets=targets, nominal=_pose(60.3, 55)[:2])
+    det = detect_frame_targets(img, K, DIST, targets=targets, distance_m=CAM_D, nominal=_pose(60.3, 55)[:2])
     assert det.ok and det.n_found == 12
     assert np.hypot(*(det.centres - truth).T).max() < 0.06
     assert len(det.rejected) >= len(blobs)  # every blob is listed with its reason
     # without the prior the geometric search must not pick them either
-    det2 = detect_frame_targets(img, K, DIST, targets=targets)
+    det2 = detect_frame_targets(img, K, DIST, targets=targets, distance_m=CAM_D)
     assert det2.ok
     assert min(np.hypot(*(np.roll(det2.centres, 3 * k, 0) - truth).T).max() for k in range(4)) < 0.06
 
@@ -142,7 +151,7 @@ def test_grazing_views(targets, el):
     # assigns the targets (near and far rows merge with nothing), with a looser centre error
     rv, tv, C, R = _pose(20, el)
     img = _draw(targets, rv, tv)
-    det = detect_frame_targets(img, K, DIST, targets=targets, nominal=_pose(20.3, el + 0.1)[:2])
+    det = detect_frame_targets(img, K, DIST, targets=targets, distance_m=CAM_D, nominal=_pose(20.3, el + 0.1)[:2])
     assert det.ok, det.reason
     assert det.n_found >= 9
     ok = np.isfinite(det.centres[:, 0])
@@ -153,7 +162,8 @@ def test_grazing_views(targets, el):
 
 def test_missing_frame_is_reported(targets):
     dark = np.full((H, W, 3), 0.01, np.float32) * [1.0, 1.9, 1.0]
-    det = detect_frame_targets(dark.astype(np.float32), K, DIST, targets=targets, nominal=_pose(0, 60)[:2])
+    det = detect_frame_targets(dark.astype(np.float32), K, DIST, targets=targets, distance_m=CAM_D,
+                               nominal=_pose(0, 60)[:2])
     assert not det.ok and "frame not found" in det.reason and np.all(np.isnan(det.centres))
     with pytest.raises(FrameError, match="at least 4"):
         estimate_pose(det.centres, targets.world, K, DIST)
