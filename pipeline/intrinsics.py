@@ -34,6 +34,9 @@ from twin.errors import RigTwinError
 # size the blob detector when the caller gives no focal estimate.
 NOMINAL_FOCAL_PX_FULL = 0.100 / 4.14e-6
 
+DISTORTION_MODELS = ("k1k2p1p2k3", "k1k2p1p2", "k1k2k3", "k1k2")  # the free terms _flags knows
+
+
 def _flags(model: str) -> int:
     import cv2
 
