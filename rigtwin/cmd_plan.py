@@ -38,6 +38,10 @@ def add_parser(sub, name):
                    help="render scale of the exposure check (default 1/32: 0.2 s per configuration on 2 cores)")
     p.add_argument("--tsp", choices=("elkai", "2opt"), default="elkai", help="ordering solver (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes beside this one for the swept collision checks (default: the cores less one; 0: none)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="sweep every move again rather than reuse earlier runs' (twin.arrival_cache, $RIGTWIN_CACHE)")
     p.add_argument("--relief-mm", help="expected RMS relief per holder slot, SLOT=MM,... (e.g. 1=0.15): the report "
                                        "predicts the lowest view elevation each sample registers to half a texel")
     p.add_argument("--scene", help="twin scene YAML: check the exposure bracket on it (twin.exposure, OUT/exposure.json) "
@@ -87,7 +91,10 @@ def run(args) -> int:
     from twin.plan import make_plan
     from twin.plan_report import write_plan
 
-    res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty())
+    if args.workers is not None and args.workers < 0:
+        raise RigTwinError(f"--workers must be >= 0, got {args.workers}")
+    res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty(),
+                    workers=args.workers, disk_cache=not args.no_cache)
     reliability = _reliability(args, rig, res)
     plan, details = write_plan(args.out, res, reliability=reliability)
     out = Path(args.out).resolve()

@@ -84,6 +84,8 @@ def details_json(res) -> dict:
         "budget_warning": (f"plan takes {tl['total_s'] / 3600:.1f} h, over the {tl['budget_s'] / 3600:g} h budget"
                            if tl["over_budget"] else None),
         "timings_s": res.timings_s,
+        "arrivals_swept": res.arrivals_swept,  # moves swept by this plan (the others came from a cache)
+        "sweep_workers": res.sweep_workers,
     }
 
 
