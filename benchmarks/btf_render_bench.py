@@ -51,7 +51,7 @@ def main(argv=None):
 
     rng = np.random.default_rng(a.seed)
     rig, scene = load_rig(), load_scene()
-    mi = R._use_variant(R.choose_variant())
+    mi = R.use_variant(R.choose_variant())
     dr.set_thread_count(1)
     L, V = pattern_configurations(make_pattern("thesis"), rig)
     n = 64

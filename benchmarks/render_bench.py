@@ -17,7 +17,8 @@ from fractions import Fraction
 
 import numpy as np
 
-from twin.render import benchmark_region, choose_variant, frame_target_truth, render_radiance
+from render_region import benchmark_region  # benchmarks/render_region.py (this script's folder)
+from twin.render import choose_variant, frame_target_truth, render_radiance
 from twin.rig import load_rig
 from twin.scene import load_scene
 

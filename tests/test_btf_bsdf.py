@@ -31,7 +31,7 @@ def mi():
         v = R.choose_variant()
     if v.startswith("scalar"):
         pytest.skip("the btf kernel needs a JIT variant (no CUDA, no libLLVM >= 16 here)")
-    return R._use_variant(v)
+    return R.use_variant(v)
 
 
 def fibonacci(n):

@@ -229,8 +229,8 @@ def test_scalar_variant_runs(scene, rig):
 
 
 def test_variant_guard():
-    assert R._llvm_major("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
-    assert R._llvm_major("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
+    assert R.llvm_major("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1") == 19
+    assert R.llvm_major("/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1") == 15
     with pytest.raises(R.RenderError, match="not available"):
         R.choose_variant("vulkan_rgb")
     with pytest.raises(R.RenderError, match="lighting"):
@@ -246,7 +246,7 @@ def test_spectral_colorchecker_matches_colour(scene, rig):
     spectrum under the LED spectrum (Delta E 2000, white = a perfect diffuser under the LED)."""
     import colour
 
-    v = "llvm_ad_spectral" if R._LLVM_SAFE else "scalar_spectral"
+    v = "llvm_ad_spectral" if R.llvm_safe() else "scalar_spectral"
     scale = 1 / 32
     q = np.radians([0, 90, 180, 60])
     img = R.render_radiance(scene, rig, q, subject="colorchecker", scale=scale, spp=128, seed=1, variant=v,
@@ -256,7 +256,7 @@ def test_spectral_colorchecker_matches_colour(scene, rig):
     xy = colorchecker_layout(scene)
     px = project(cam, C, Rm, np.column_stack([xy, np.full(24, 2e-5)]))
     E = R.led_irradiance(scene, rig, q, np.column_stack([xy, np.zeros(24)]))
-    srgb_to_xyz = np.linalg.inv(R._XYZ_TO_SRGB)
+    srgb_to_xyz = np.linalg.inv(R.XYZ_TO_SRGB)
     wl, refl = R.colorchecker_spectra(scene.colorchecker.reference)
     lw, s = R.illuminant(scene.led.spectrum)
     sl = np.interp(wl, lw, s)
@@ -336,8 +336,8 @@ def test_svbrdf_sampling_agrees_with_eval(scene, rig, variant):
         pytest.skip("vectorised check needs a JIT variant")
     import drjit as dr
 
-    mi = R._use_variant(variant)
-    b = R._built(mi, scene, rig, "samples", "led", 0)
+    mi = R.use_variant(variant)
+    b = R.build_scene(mi, scene, rig, "samples", "led", 0)
     bsdf = b.bsdfs["shantung"]
     n = 1 << 16
     rng = np.random.default_rng(1)

@@ -30,8 +30,6 @@ def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chu
     column slice on the sample's n x n grid, default all) of ``scene.samples[sample]`` for the P
     pairs (light_dirs[p], view_dirs[p]) (unit vectors, world frame, pointing away from the
     surface). ``chunk`` bounds the evaluations per Dr.Jit call (memory)."""
-    import drjit as dr
-
     from twin import render
     from twin.scene import slot_placement
 
@@ -41,10 +39,12 @@ def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chu
         raise RigTwinError(f"truth_abrdf: {len(L)} light directions but {len(V)} view directions")
     if not (0 <= sample < len(scene.samples)):
         raise RigTwinError(f"truth_abrdf: sample {sample} not in the scene ({len(scene.samples)} samples)")
-    v = render.choose_variant(variant, False)
-    mi = render._use_variant(v)
+    v = render.choose_variant(variant, False)  # before drjit loads: it points Dr.Jit at a safe libLLVM
+    mi = render.use_variant(v)
+    import drjit as dr
+
     s = scene.samples[sample]
-    b = render._built(mi, scene, rig, "samples", "led", 0)
+    b = render.build_scene(mi, scene, rig, "samples", "led", 0)
     centre, side = slot_placement(rig, s.slot)
     n = s.resolution
     rows, cols = window if window is not None else (slice(0, n), slice(0, n))
