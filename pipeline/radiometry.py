@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from twin.colorimetry import spectrum_xyz
 from twin.errors import RigTwinError
 
 N_PATCHES = 24
@@ -61,14 +62,6 @@ class ColourFitError(RigTwinError):
 # reference colours
 
 
-def _xyz_of(wl, values, cmfs):
-    lam = cmfs.wavelengths
-    lam = lam[(lam >= 360) & (lam <= 830)]
-    v = np.interp(lam, wl, values, left=0.0, right=0.0)
-    cm = cmfs[lam]
-    return (v[:, None] * cm).sum(0) / cm[:, 1].sum()
-
-
 def reference_patch_rgb(reference: str = COLORCHECKER_REFERENCE, illuminant: str = "LED-B4") -> np.ndarray:
     """(24, 3) linear Rec.709 colours of the ColorChecker patches (colour-science's spectral
     reflectances ``SDS_COLOURCHECKERS[reference]``) under the light ``illuminant`` (a name of
@@ -80,14 +73,13 @@ def reference_patch_rgb(reference: str = COLORCHECKER_REFERENCE, illuminant: str
         raise RigTwinError(f"reference_patch_rgb: reference: unknown ColorChecker {reference!r}")
     if illuminant not in colour.SDS_ILLUMINANTS:
         raise RigTwinError(f"reference_patch_rgb: illuminant: unknown spectrum {illuminant!r}")
-    cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
     m = np.asarray(colour.RGB_COLOURSPACES["sRGB"].matrix_XYZ_to_RGB, float)
     sds = list(colour.SDS_COLOURCHECKERS[reference].values())
     wl = sds[0].wavelengths
     sd = colour.SDS_ILLUMINANTS[illuminant]
     s = np.interp(wl, sd.wavelengths, sd.values)
-    white = m @ _xyz_of(wl, s, cmfs)
-    return np.array([m @ _xyz_of(wl, p.values * s, cmfs) for p in sds]) / white
+    white = m @ spectrum_xyz(wl, s)
+    return np.array([m @ spectrum_xyz(wl, p.values * s) for p in sds]) / white
 
 
 def rgb_to_lab(rgb) -> np.ndarray:
