@@ -205,6 +205,9 @@ def print_dask(r: dict):
 
 
 def main(argv=None):
+    from twin.gl_env import set_default_gl_backend
+
+    set_default_gl_backend()  # the plan report's MuJoCo picture, as the rigtwin program does
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scale", default="1", help="frame scale, e.g. 1 or 1/4 (default 1: 8688 x 5792)")
     p.add_argument("--shots", type=int, default=10)

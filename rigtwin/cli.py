@@ -47,6 +47,9 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    from twin.gl_env import set_default_gl_backend
+
+    set_default_gl_backend()  # before any subcommand module imports mujoco (offscreen pictures)
     parser, handlers = build_parser()
     args = parser.parse_args(argv)
     try:

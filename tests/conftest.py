@@ -1,9 +1,11 @@
-import os
-
 import numpy as np
 import pytest
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
+from twin.gl_env import set_default_gl_backend
+from twin.render.variant import llvm_safe
+
+set_default_gl_backend()  # before any test imports mujoco (the rigtwin program does the same)
+llvm_safe()  # DRJIT_LIBLLVM_PATH before any test module imports mitsuba (tests/test_btf_truth.py)
 
 
 @pytest.fixture

@@ -30,14 +30,12 @@ import math
 import os
 from pathlib import Path
 
-# MuJoCo picks its OpenGL backend when it is first imported; offscreen pictures need OSMesa on a
-# machine without a display (RIG_FACTS: MUJOCO_GL=osmesa with Debian's libosmesa6).
-os.environ.setdefault("MUJOCO_GL", "osmesa")
+# MuJoCo picks its OpenGL backend when it is first imported: the program entry points set the
+# default (twin.gl_env: MUJOCO_GL=osmesa, RIG_FACTS), not this module.
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from twin.errors import RigTwinError  # noqa: E402
+from twin.errors import RigTwinError
 
 # Cosmetic only (visual geoms and colours; no effect on collision or kinematics).
 RAIL_TUBE_RADIUS = 0.02  # m, drawn rail cross-section
@@ -217,7 +215,8 @@ def load_model(rig, scene: bool = False) -> mujoco.MjModel:
 
 def render_rig_png(rig, q, path, width: int = 800, height: int = 600) -> Path:
     """Offscreen picture (PNG) of the rig at joint vector q (radians, JOINT_NAMES order) from the
-    scene's free camera. Needs an OpenGL backend (MUJOCO_GL=osmesa and libosmesa6 without a display)."""
+    scene's free camera. Needs an OpenGL backend (MUJOCO_GL=osmesa and libosmesa6 without a display,
+    set before mujoco is imported: twin.gl_env); raises RigTwinError without one."""
     from PIL import Image
 
     q = np.asarray(q, float)
@@ -235,7 +234,8 @@ def render_rig_png(rig, q, path, width: int = 800, height: int = 600) -> Path:
     except Exception as e:  # the GL backends raise ImportError, RuntimeError, FatalError...
         raise RigTwinError(f"no OpenGL backend for offscreen rendering (MUJOCO_GL="
                            f"{os.environ.get('MUJOCO_GL', '')!r}; install libosmesa6 and set "
-                           f"MUJOCO_GL=osmesa): {e}") from None
+                           f"MUJOCO_GL=osmesa before mujoco is imported, as the rigtwin program does: "
+                           f"twin.gl_env): {e}") from None
     try:
         renderer.update_scene(data)
         pixels = renderer.render()
