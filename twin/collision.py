@@ -359,15 +359,15 @@ class RigCollider:
                                             int(n[g]), 0))
                     continue
                 sl = slice(*rows[g])
-                out.append(self._sweep_segment(q0[g], dq[g], s[sl], lb[sl], lip[g], clearance, max_refine,
-                                               stop_at_first, prove))
+                out.append(self._sweep_segment(q0[g], dq[g], s[sl], lb[sl], lip[g], clearance=clearance,
+                                               max_refine=max_refine, stop_at_first=stop_at_first, prove=prove))
             i = j
         return out
 
     def _pair_names(self, k) -> tuple:
         return self.geom_names[self._ia[k]], self.geom_names[self._ib[k]]
 
-    def _sweep_segment(self, q0, dq, s, lb, lip, clearance, max_refine, stop_at_first=False, prove=True):
+    def _sweep_segment(self, q0, dq, s, lb, lip, *, clearance, max_refine, stop_at_first=False, prove=True):
         safety, cap = self.safety, 1.5 * self.safety  # d1 = d2 = 1.5 margin just passes the bound
         ds = np.diff(s)
         const = lip == 0.0
