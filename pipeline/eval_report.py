@@ -2,24 +2,14 @@
 elevation, one self-contained HTML page (figures inlined as PNG)."""
 from __future__ import annotations
 
-import base64
-import html
-import io
-import math
 from pathlib import Path
 
 import numpy as np
 
 from twin import fileio
+from twin.html_report import escape, figure_b64, fmt, img_b64, page_head, tr
 
-
-def _png(fig) -> str:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    plt.close(fig)
-    return base64.b64encode(buf.getvalue()).decode()
+FIGURE_DPI = 90
 
 
 def error_images(ev, capture_dir, btf_dir, grid, n_show: int = 3, names=None) -> str | None:
@@ -60,7 +50,7 @@ def error_images(ev, capture_dir, btf_dir, grid, n_show: int = 3, names=None) ->
                 if i == 0:
                     ax.set_ylabel(f"c{r['id']:04d}\nview el {r['view_elevation_deg']:.0f} deg", fontsize=8)
     fig.suptitle("signed reflectance error (estimate - truth), luminance", fontsize=10)
-    return _png(fig)
+    return figure_b64(fig, FIGURE_DPI)
 
 
 def elevation_plots(ev) -> str | None:
@@ -89,27 +79,21 @@ def elevation_plots(ev) -> str | None:
     axes[2].set(xlabel="view elevation (deg)", ylabel="pose rotation error (deg)")
     for ax in axes:
         ax.grid(alpha=0.3)
-    return _png(fig)
-
-
-def _fmt(v):
-    if isinstance(v, float):
-        return f"{v:.4g}" if math.isfinite(v) else str(v)
-    return html.escape(str(v))
+    return figure_b64(fig, FIGURE_DPI)
 
 
 def write_report(path, ev, capture_dir, btf_dir, grid):
     from pipeline.evaluate import EVAL_KEYS
 
-    rows = "".join(f"<tr><td>{k}</td><td>{_fmt(ev.get(k))}</td></tr>" for k in EVAL_KEYS if k != "timings_s")
-    timings = "".join(f"<tr><td>{html.escape(k)}</td><td>{v:.1f}</td></tr>" for k, v in ev["timings_s"].items())
+    # four significant digits ('.4g': exponent form from 1e4 up and below 1e-4), None written out
+    rows = "".join(tr(k, fmt(ev.get(k), 4, none=None, whole_from=False)) for k in EVAL_KEYS if k != "timings_s")
+    timings = "".join(tr(escape(k), f"{v:.1f}") for k, v in ev["timings_s"].items())
     figs = ""
     for title, b64 in (("Errors against elevation", elevation_plots(ev)),
                        ("Signed error images", error_images(ev, capture_dir, btf_dir, grid))):
         if b64:
-            figs += f"<h2>{title}</h2><img src='data:image/png;base64,{b64}'>"
-    page = (f"<!doctype html><meta charset='utf-8'><title>BTF evaluation</title>"
-            f"<style>body{{font-family:sans-serif;max-width:1400px}}td{{padding:2px 10px}}</style>"
-            f"<h1>BTF evaluation</h1><p>capture {html.escape(str(capture_dir))}<br>BTF {html.escape(str(btf_dir))}</p>"
+            figs += f"<h2>{title}</h2>" + img_b64(b64)
+    page = (page_head("BTF evaluation", "body{font-family:sans-serif;max-width:1400px}td{padding:2px 10px}")
+            + f"<h1>BTF evaluation</h1><p>capture {escape(capture_dir)}<br>BTF {escape(btf_dir)}</p>"
             f"<table>{rows}</table><h2>Time per stage (s)</h2><table>{timings}</table>{figs}")
     fileio.write_text(path, page)

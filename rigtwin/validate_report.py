@@ -2,46 +2,14 @@
 Self-contained (figures inlined as PNG)."""
 from __future__ import annotations
 
-import base64
-import html
 import json
-import math
-from pathlib import Path
 
 from twin import fileio
+from twin.html_report import escape, fmt, img_b64, img_file, page_head, table, tr
 
-
-def _img(path, width=None) -> str:
-    p = Path(path)
-    if not p.exists():
-        return f"<p><i>({html.escape(p.name)} not available)</i></p>"
-    w = f" width='{width}'" if width else ""
-    return f"<img{w} src='data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}'>"
-
-
-def _b64(b64, width=None) -> str:
-    if not b64:
-        return ""
-    w = f" width='{width}'" if width else ""
-    return f"<img{w} src='data:image/png;base64,{b64}'>"
-
+# figures are written with fmt's three significant digits: their run-to-run spread (seeds, load) is in the third
 
 COLOURS = {"pass": "#070", "warn": "#b60", "fail": "#b00"}
-
-
-def _fmt(v, digits=3):
-    """Three significant digits: the figures' run-to-run spread (seeds, load) is in the third."""
-    if v is None:
-        return "-"
-    if isinstance(v, bool):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            return str(v)
-        if v != 0 and abs(v) >= 10 ** digits:
-            return f"{v:.0f}"
-        return f"{v:.{digits}g}"
-    return html.escape(str(v))
 
 
 def verdict_html(summary) -> str:
@@ -52,12 +20,12 @@ def verdict_html(summary) -> str:
     n = summary.get("check_counts", {})
     rows = "".join(
         f"<tr><td style='color:{COLOURS[c['status']]};font-weight:bold'>{c['status'].upper()}</td>"
-        f"<td>{html.escape(c['label'])}</td><td style='color:{COLOURS[c['status']]};text-align:right'>"
-        f"{_fmt(c['value'])}</td><td class=u>{html.escape(str(c['unit']))}</td><td>{html.escape(str(c['bound']))}</td>"
-        f"<td class=u>{html.escape(str(c['note']))}</td></tr>" for c in summary["checks"])
+        f"<td>{escape(c['label'])}</td><td style='color:{COLOURS[c['status']]};text-align:right'>"
+        f"{fmt(c['value'])}</td><td class=u>{escape(c['unit'])}</td><td>{escape(c['bound'])}</td>"
+        f"<td class=u>{escape(c['note'])}</td></tr>" for c in summary["checks"])
     return (f"<h2 style='color:{COLOURS[v]}'>Verdict: {v.upper()}</h2><p>{n.get('pass', 0)} pass, "
             f"{n.get('warn', 0)} warn, {n.get('fail', 0)} fail. Fail: broken, or a regression against what preset "
-            f"{html.escape(summary['preset']['name'])} is known to reach; warn: within the preset's reach but not "
+            f"{escape(summary['preset']['name'])} is known to reach; warn: within the preset's reach but not "
             "shown good enough for a real capture (a coarse preset's inherent limit), or a check to look at "
             "(rigtwin/verdict.py).</p><table class=v><tr><th></th><th>check</th><th>value</th><th></th>"
             f"<th>bound</th><th>note</th></tr>{rows}</table>")
@@ -99,8 +67,8 @@ def window_names(scene_path) -> dict:
 
 
 def _table(rows) -> str:
-    return "<table>" + "".join(f"<tr><td>{html.escape(str(k))}</td><td>{_fmt(v)}</td><td class=u>{html.escape(u)}</td></tr>"
-                               for k, v, u in rows) + "</table>"
+    """(label, value, unit) rows as a table, the value through fmt."""
+    return table(tr(escape(k), fmt(v), escape(u), classes=("", "", "u")) for k, v, u in rows)
 
 
 def write_report(path, summary: dict, results: dict):
@@ -112,9 +80,9 @@ def write_report(path, summary: dict, results: dict):
     ev = st["evaluate"]["figures"]
     fit = st["fit"]["figures"]
     run = st["run"]["figures"]
-    parts = [f"<h1>Capture validation: {html.escape(summary['pattern'])} pattern, preset "
-             f"{html.escape(summary['preset']['name'])}</h1>",
-             f"<p>rig {html.escape(summary['rig'])}<br>scene {html.escape(summary['scene'])}</p>"]
+    parts = [f"<h1>Capture validation: {escape(summary['pattern'])} pattern, preset "
+             f"{escape(summary['preset']['name'])}</h1>",
+             f"<p>rig {escape(summary['rig'])}<br>scene {escape(summary['scene'])}</p>"]
     parts.append(verdict_html(summary))
     fails = (summary.get("thresholds") or {}).get("failures")
     if fails:
@@ -133,14 +101,14 @@ def write_report(path, summary: dict, results: dict):
         ("velocity / acceleration / jerk ratio", f"{plan.get('max_velocity_ratio')} / {plan.get('max_acceleration_ratio')}"
                                                  f" / {plan.get('max_jerk_ratio')}", "of the limits"),
         ("emulated run", f"{run.get('completed')} of {run.get('total')}", "configurations"),
-        ("session time measured / predicted", f"{_fmt(run.get('measured_duration_s'))} / "
-                                              f"{_fmt(run.get('predicted_duration_s'))}",
+        ("session time measured / predicted", f"{fmt(run.get('measured_duration_s'))} / "
+                                              f"{fmt(run.get('predicted_duration_s'))}",
          "s (virtual: the rig's clock, the twin camera's compute excluded)"),
     ]))
     parts.append(exposure_html(summary.get("exposure")))
     pdir = results["plan"].dir
-    parts.append("<h3>Sampling pattern and tightest configuration</h3>" + _img(pdir / "directions.png", 640)
-                 + _img(pdir / "tightest.png", 480) + _img(pdir / "timeline.png", 640))
+    parts.append("<h3>Sampling pattern and tightest configuration</h3>" + img_file(pdir / "directions.png", 640)
+                 + img_file(pdir / "tightest.png", 480) + img_file(pdir / "timeline.png", 640))
     parts.append("<h2>Calibration</h2>" + _table([
         ("focal length relative error", ev.get("focal_rel_err"), ""),
         ("principal point error", ev.get("principal_point_err_px"), "px (full resolution)"),
@@ -148,7 +116,7 @@ def write_report(path, summary: dict, results: dict):
         ("pose rotation error (max)", ev.get("pose_rot_err_deg"), "deg"),
         ("pose translation error (max)", ev.get("pose_trans_err_mm"), "mm"),
         ("frame detection failures", ev.get("frame_detect_failures"), "configurations"),
-        ("colour dE2000 mean / max", f"{_fmt(ev.get('colour_deltaE2000_mean'))} / {_fmt(ev.get('colour_deltaE2000_max'))}",
+        ("colour dE2000 mean / max", f"{fmt(ev.get('colour_deltaE2000_mean'))} / {fmt(ev.get('colour_deltaE2000_max'))}",
          "affine (thesis eq. 3.1)"),
     ]))
     parts.append("<h2>Reconstruction</h2>" + _table([
@@ -158,29 +126,29 @@ def write_report(path, summary: dict, results: dict):
         ("registration RMS, planar", ev.get("registration_rms_texel_planar"), "texel"),
         ("height RMS", ev.get("height_rms_texel"), "texel"),
         *[(f"reliable down to (registration < 0.5 texel), {x.get('name')}, measured / predicted",
-           f"{_fmt(x.get('reliable_min_elevation_deg'))} / "
-           f"{_fmt(plan.get('predicted_reliable_min_elevation_deg', {}).get(x.get('name')))}",
+           f"{fmt(x.get('reliable_min_elevation_deg'))} / "
+           f"{fmt(plan.get('predicted_reliable_min_elevation_deg', {}).get(x.get('name')))}",
            "deg view elevation" + {"lower_bound": " (every view passed: at most)", "none": " (the highest view failed)"}
            .get(x.get("reliable_status"), "")) for x in ev.get("samples", [])],
         ("HDR SNR gain", ev.get("hdr_snr_gain_db"), "dB against the best single exposure"),
     ]))
     ev_full = json.loads((results["evaluate"].dir / "eval.json").read_text())
     grid = TexelGrid.from_dict(json.loads((results["process"].dir / "manifest.json").read_text())["grid"])
-    parts.append(_b64(elevation_plots(ev_full), 1100))
-    parts.append(_b64(error_images(ev_full, results["run"].dir, results["process"].dir, grid,
+    parts.append(img_b64(elevation_plots(ev_full), 1100))
+    parts.append(img_b64(error_images(ev_full, results["run"].dir, results["process"].dir, grid,
                                    names=window_names(summary["scene"])), 1000))
     base = fit.get("baselines", {}) if isinstance(fit, dict) else {}
-    rows = [("neural RMS / held-out angles", f"{_fmt(fit.get('rms'))} / {_fmt(fit.get('rms_heldout_angles'))}",
+    rows = [("neural RMS / held-out angles", f"{fmt(fit.get('rms'))} / {fmt(fit.get('rms_heldout_angles'))}",
              f"latent {summary['preset']['fit_latent']}"),
             ("compression ratio", fit.get("compression_ratio"), ""), ("train time", fit.get("train_time_s"), "s")]
     for name, b in base.items():
         if isinstance(b, dict):
-            rows.append((name, f"{_fmt(b.get('rms'))} / {_fmt(b.get('rms_heldout_angles'))}", "RMS / held-out angles"))
+            rows.append((name, f"{fmt(b.get('rms'))} / {fmt(b.get('rms_heldout_angles'))}", "RMS / held-out angles"))
     parts.append("<h2>Neural model against PCA</h2>" + _table(rows))
     parts.append("<h2>Time per stage</h2>" + _table(
         [(k, v.get("seconds"), "s" + (" (up to date, skipped)" if v.get("skipped") else "")) for k, v in st.items()]))
-    page = ("<!doctype html><meta charset='utf-8'><title>rigtwin validate</title><style>body{font-family:sans-serif;"
-            "max-width:1200px;margin:auto}td,th{padding:2px 12px}td.u{color:#666}.bad{color:#b00}.good{color:#070}"
-            "table.v{border-collapse:collapse}table.v td{border-bottom:1px solid #ddd}th{text-align:left}"
-            "</style>" + "".join(parts))
+    css = ("body{font-family:sans-serif;max-width:1200px;margin:auto}td,th{padding:2px 12px}td.u{color:#666}"
+           ".bad{color:#b00}.good{color:#070}table.v{border-collapse:collapse}table.v td{border-bottom:1px solid #ddd}"
+           "th{text-align:left}")
+    page = page_head("rigtwin validate", css) + "".join(parts)
     fileio.write_text(path, page)

@@ -2,14 +2,13 @@
 report.html with its PNG figures. Every file is written to a temporary name and renamed."""
 from __future__ import annotations
 
-import html
-import io
 import math
 from pathlib import Path
 
 import numpy as np
 
 from twin import fileio
+from twin.html_report import escape, figure_png, table, tr
 
 # keys of plan.json, exactly (the issue's contract with other tools)
 BUDGET_AXIS_SHARE = 0.25  # the timeline's bars share their axis with the budget line from this share of it
@@ -116,10 +115,7 @@ def _disk(ax, rig, title):
     ax.set_yticks([])
 
 
-def _png(fig) -> bytes:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    return buf.getvalue()
+FIGURE_DPI = 110
 
 
 def figures(res) -> dict:
@@ -145,7 +141,7 @@ def figures(res) -> dict:
                        label=f"removed ({len(rem)})")
         axs[1].legend(loc="lower right", fontsize=7)
     fig.suptitle("Sampling pattern, stereographic projection (zenith at the centre, +x right)", fontsize=10)
-    figs["directions.png"] = _png(fig)
+    figs["directions.png"] = figure_png(fig, FIGURE_DPI)
     plt.close(fig)
 
     fig, axs = plt.subplots(1, 2, figsize=(9, 4.6))
@@ -157,7 +153,7 @@ def figures(res) -> dict:
     fig.suptitle(f"Ordered path: {res.motion_time_s / 60:.1f} min of motion "
                  f"({res.motion_time_s / res.naive_motion_time_s:.2f} x generation order); colour = order",
                  fontsize=10)
-    figs["path.png"] = _png(fig)
+    figs["path.png"] = figure_png(fig, FIGURE_DPI)
     plt.close(fig)
 
     starts = np.concatenate([[0.0], res.timeline.config_end_s[:-1]]) / 3600.0
@@ -169,7 +165,7 @@ def figures(res) -> dict:
     ax.set_title(f"Clearance along the trajectory (min {res.min_clearance_m * 1000:.1f} mm, "
                  f"{res.collisions} collisions)", fontsize=10)
     ax.legend(fontsize=8)
-    figs["clearance.png"] = _png(fig)
+    figs["clearance.png"] = figure_png(fig, FIGURE_DPI)
     plt.close(fig)
 
     tl = res.timeline
@@ -194,7 +190,7 @@ def figures(res) -> dict:
     axs[1].set_yticks([])
     axs[1].set_xlabel("hours")
     axs[1].legend(fontsize=7, loc="upper right")
-    figs["timeline.png"] = _png(fig)
+    figs["timeline.png"] = figure_png(fig, FIGURE_DPI)
     plt.close(fig)
     return figs
 
@@ -232,10 +228,8 @@ def calibration_groups(stages) -> list:
 def calibration_table_html(stages) -> str:
     if not stages:
         return ""
-    rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{n}</td><td>{shots}</td><td>{t / 60:.1f}</td></tr>"
-                   for k, n, shots, t in calibration_groups(stages))
-    return ("<h2>Calibration stages</h2><table><tr><th>stage</th><th>stops</th><th>shots</th><th>minutes</th></tr>"
-            f"{rows}</table>")
+    rows = (tr(escape(k), str(n), str(shots), f"{t / 60:.1f}") for k, n, shots, t in calibration_groups(stages))
+    return "<h2>Calibration stages</h2>" + table(rows, head=("stage", "stops", "shots", "minutes"))
 
 
 def report_html(res, plan, details) -> str:
@@ -252,24 +246,24 @@ def report_html(res, plan, details) -> str:
         ("min clearance", f"{plan['min_clearance_m'] * 1000:.1f} mm"),
         ("limit ratios", f"velocity {plan['max_velocity_ratio']}, acceleration {plan['max_acceleration_ratio']}, "
                          f"jerk {plan['max_jerk_ratio']} (1 kHz finite differences)"),
-        ("rig", f"{html.escape(details['rig_path'])} (sha256 {plan['rig_sha256'][:12]})"),
+        ("rig", f"{escape(details['rig_path'])} (sha256 {plan['rig_sha256'][:12]})"),
     ]
-    table = "\n".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
-    assumptions = "".join(f"<li>{html.escape(a)}</li>" for a in res.pattern.assumptions)
+    summary = "\n".join(f"<tr><th>{escape(k)}</th><td>{escape(v)}</td></tr>" for k, v in rows)
+    assumptions = "".join(f"<li>{escape(a)}</li>" for a in res.pattern.assumptions)
     names = ["directions.png", "path.png", "clearance.png", "timeline.png"]
     imgs = "".join(f'<p><img src="{n}" alt="{n}"></p>' for n in names)
     if details.get("tightest_picture"):
-        imgs += (f'<h2>Tightest moment</h2><p>{html.escape(details["tightest_picture"])}</p>'
+        imgs += (f'<h2>Tightest moment</h2><p>{escape(details["tightest_picture"])}</p>'
                  '<p><img src="tightest.png" alt="rig at its smallest clearance"></p>')
     warns = ([warn] if warn else []) + [r["warning"] for r in details.get("reliability") or [] if r["warning"]]
-    banner = "".join(f'<p style="color:#b00;font-weight:bold">{html.escape(w)}</p>' for w in warns)
+    banner = "".join(f'<p style="color:#b00;font-weight:bold">{escape(w)}</p>' for w in warns)
     imgs = calibration_table_html(res.calibration_stages) + reliability_html(details.get("reliability")) + imgs
     return f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>Capture plan: {html.escape(res.pattern.name)}</title>
+<html><head><meta charset="utf-8"><title>Capture plan: {escape(res.pattern.name)}</title>
 <style>body{{font-family:sans-serif;max-width:1000px;margin:2em auto}} th{{text-align:left;padding-right:1em}}
 img{{max-width:100%}}</style></head><body>
-<h1>Capture plan: {html.escape(res.pattern.name)} on {html.escape(res.rig.name)}</h1>
-{banner}<table>{table}</table>
+<h1>Capture plan: {escape(res.pattern.name)} on {escape(res.rig.name)}</h1>
+{banner}<table>{summary}</table>
 <h2>Pattern assumptions</h2><ul>{assumptions}</ul>
 {imgs}
 <p>Files: plan.json, plan_details.json, trajectory.npz (1 kHz).</p>
@@ -281,15 +275,14 @@ def reliability_html(rel) -> str:
     """The per-sample prediction of twin.reliability as a table (empty without one)."""
     if not rel:
         return ""
-    head = ("<tr><th>sample</th><th>relief RMS (mm)</th><th>predicted height error (texel)</th>"
-            "<th>reliable down to (deg)</th><th>configurations below</th></tr>")
-    rows = "".join(f"<tr><td>{html.escape(str(r['name']))}</td><td>{r['relief_rms_mm']:.3f}</td>"
-                   f"<td>{r['predicted_height_error_texel']:.2f}</td>"
-                   f"<td>{r['predicted_reliable_min_elevation_deg']:.0f}</td>"
-                   f"<td>{r['configurations_below']} ({r['fraction_below']:.0%})</td></tr>" for r in rel)
+    head = ("sample", "relief RMS (mm)", "predicted height error (texel)", "reliable down to (deg)",
+            "configurations below")
+    rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", f"{r['predicted_height_error_texel']:.2f}",
+               f"{r['predicted_reliable_min_elevation_deg']:.0f}",
+               f"{r['configurations_below']} ({r['fraction_below']:.0%})") for r in rel)
     return ("<h2>Registration reliability (predicted)</h2><p>Lowest view elevation at which each sample's "
             "texture registers to half a texel, from its expected relief (twin.reliability).</p>"
-            f"<table>{head}{rows}</table>")
+            + table(rows, head=head))
 
 
 def write_plan(out_dir, res, reliability=None):
