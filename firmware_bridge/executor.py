@@ -17,7 +17,7 @@ and the download are over), so what the executor adds to the plan's timeline
 (twin.timeline.build_timeline) is the servos' arrival lag and host stalls longer than a few bus
 cycles (a move is stretched rather than its setpoints made to jump); overshooting sleeps do not add up.
 
-Motion backends, by name in `BACKENDS`:
+Motion backends (firmware_bridge.backends, with the clock and the errors), by name in `BACKENDS`:
 - `sim`: the MuJoCo model (twin.mjcf.load_model) is set to every streamed setpoint
   (mj_kinematics) and checked for contacts (RigCollider.collides: a pair of geoms closer than
   the safety margin); a collision stops the run with the geoms named. It arrives exactly.
@@ -41,9 +41,7 @@ import hashlib
 import itertools
 import json
 import math
-import os
 import signal
-import stat
 import sys
 import threading
 import time
@@ -52,6 +50,9 @@ from pathlib import Path
 import numpy as np
 
 from firmware_bridge import journal as jn
+from firmware_bridge.backends import (  # noqa: F401 - re-exported: the executor's public names
+    ARRIVAL_TOL_TICKS, BACKENDS, PTY_MAJORS, WATCHDOG_MAX_S, WATCHDOG_REAL_S, Clock, CollisionError, DynamixelBackend,
+    ExecutorError, RunFault, RunInterrupted, SimBackend)
 from firmware_bridge.camera import make_camera, make_light, make_operator
 from twin import fileio
 from twin.collision import RigCollider
@@ -63,8 +64,6 @@ from twin.capture import unit_record
 from twin.session import PLAN_COPY, stage_shots
 from twin.timeline import build_timeline
 
-ARRIVAL_TOL_TICKS = 2.0  # motor ticks; arrival = |present - target| within this on every joint (the
-#   emulator lands on the goal tick; a real X540 holds within about a tick of it)
 ARRIVAL_TIMEOUT_S = 5.0  # virtual s after a move's end: not arrived by then -> the run stops ...
 ARRIVAL_TIMEOUT_REAL_S = 1.0  # ... and not before this many real s (host hiccups last real time)
 POLL_S = 0.05  # virtual s between bus reads while moving or at rest (faults, bus watchdog)
@@ -75,160 +74,6 @@ MAX_STEP_CYCLES = 3  # trajectory time between two setpoints is at most this man
 #   host stretches the move (the time is lost, and measured), the goals never jump ahead
 MOVE_READ_SHARE = 0.1  # at most this share of a move's time goes to reads (none when one read
 #   takes longer than the largest step: with time scaling a read can cost many virtual cycles)
-WATCHDOG_REAL_S = 0.2  # bus watchdog in real seconds (servos stop when the host is silent this long)
-WATCHDOG_MAX_S = 2.54  # the firmware's largest Bus Watchdog time (127 x 20 ms)
-PTY_MAJORS = range(136, 144)  # Linux Unix98 pty slave devices (/dev/pts/N): an emulated bus
-
-
-class ExecutorError(RigTwinError):
-    """The plan, session or options cannot be run as given, or the run stopped on a fault."""
-
-
-class RunFault(ExecutorError, HardwareError):
-    """The run stopped on a fault of the rig or its instruments (after the safe stop)."""
-
-
-class CollisionError(ExecutorError, HardwareError):
-    """The simulated rig came closer than the safety margin."""
-
-
-class RunInterrupted(KeyboardInterrupt):
-    """SIGINT/SIGTERM: the motion was stopped safely, the journal is resumable."""
-
-
-class Clock:
-    """Virtual seconds: `time_scale` per real second, `offset_s` at start()."""
-
-    def __init__(self, time_scale: float = 1.0, offset_s: float = 0.0):
-        if not (math.isfinite(time_scale) and time_scale > 0):
-            raise ExecutorError(f"--time-scale must be a positive number, got {time_scale}")
-        self.scale, self.offset = float(time_scale), float(offset_s)
-        self.start()
-
-    def start(self):
-        self._t0 = time.monotonic()
-        self.excluded_s = 0.0  # virtual s taken out by exclude()
-
-    def exclude(self, real_s: float):
-        """Take `real_s` real seconds out of the virtual time (the clock stands still over them):
-        host work that the real rig does not wait for, e.g. the twin camera's rendering."""
-        dt = max(float(real_s), 0.0) * self.scale
-        self.offset -= dt
-        self.excluded_s += dt
-
-    def now(self) -> float:
-        return self.offset + (time.monotonic() - self._t0) * self.scale
-
-    def sleep_until(self, t: float):
-        dt = (t - self.now()) / self.scale
-        if dt > 0:
-            time.sleep(dt)
-
-
-# -- motion backends --------------------------------------------------------------------------
-class SimBackend:
-    """`sim`: MuJoCo follows the setpoints; contacts checked at every one of them."""
-
-    def __init__(self, rig, collider, port=None, time_scale=1.0):
-        import mujoco
-
-        from twin.mjcf import load_model
-
-        if port:
-            raise ExecutorError("--port is for --backend dynamixel; the sim backend has no port")
-        self._mj = mujoco
-        self.model = load_model(rig)
-        self.data = mujoco.MjData(self.model)
-        self._qadr = np.array([self.model.jnt_qposadr[self.model.joint(n).id] for n in JOINT_NAMES])
-        self.collider = collider
-        self.tol = np.full(len(JOINT_NAMES), 1e-12)  # rad: the model is where it is told to be
-
-    def open(self, hint) -> np.ndarray:
-        """The simulated rig starts where the last run left it (hint: rad)."""
-        self._set(hint)
-        return np.array(hint, float)
-
-    def enable(self):
-        pass
-
-    def _set(self, q):
-        self.data.qpos[self._qadr] = q
-        self._mj.mj_kinematics(self.model, self.data)
-
-    def send(self, q):
-        self._set(q)
-        if self.collider.collides(q):
-            near = self.collider.distances(q)
-            what = (f"{near[0][1]} and {near[0][2]} {near[0][0] * 1000:.1f} mm apart" if near else "contact")
-            raise CollisionError(f"sim: collision, {what} (safety margin {self.collider.safety * 1000:g} mm) "
-                                 f"at q = {np.round(np.degrees(q), 3).tolist()} deg")
-
-    def read(self):
-        """(q rad, moving)"""
-        return self.data.qpos[self._qadr].copy(), False
-
-    def stop(self) -> str:
-        return "simulation stopped"
-
-    def close(self):
-        pass
-
-
-def _is_pty(port: str) -> bool:
-    try:
-        return os.major(os.stat(port).st_rdev) in PTY_MAJORS and stat.S_ISCHR(os.stat(port).st_mode)
-    except OSError:
-        return False
-
-
-class DynamixelBackend:
-    """`dynamixel`: the servo bus (firmware_bridge.driver.DynamixelBus) on a real or emulated port."""
-
-    def __init__(self, rig, collider, port=None, time_scale=1.0):
-        from firmware_bridge import control_table as ct
-        from firmware_bridge.driver import DynamixelBus
-
-        # the watchdog is meant in real seconds; the servos count virtual ones
-        wd = WATCHDOG_REAL_S * time_scale
-        self.bus = DynamixelBus(rig, port, watchdog_s=wd if wd <= WATCHDOG_MAX_S else None)
-        self.time_scale = time_scale
-        self.tol = ARRIVAL_TOL_TICKS / np.array([ct.ticks_per_rad(s.gear_ratio) for s in rig.bus.servos])
-
-    def open(self, hint) -> np.ndarray:
-        """Connect (set-up checks, no torque change) and read the present position (rad)."""
-        port = self.bus.port_name
-        if self.time_scale != 1.0 and os.path.exists(port) and not _is_pty(port):
-            raise ExecutorError(f"--time-scale {self.time_scale:g} with port {port}: real servos run in real time; "
-                                "time scaling is only for an emulated bus (a pseudo-terminal, rigtwin emulate)")
-        self.bus.connect()
-        return self.bus.read_state().q
-
-    def enable(self):
-        """Reconnect (the set-up clears a bus-watchdog error left by a killed run, or raised
-        while the first move was planned) and turn torque on: the servos hold where they are."""
-        self.bus.close()
-        self.bus.connect()
-        self.bus.enable()
-
-    def send(self, q):
-        self.bus.write_goals(q)
-
-    def read(self):
-        s = self.bus.read_state()
-        return s.q, bool(s.moving.any())
-
-    def stop(self) -> str:
-        if self.bus.port is None:
-            return "bus not connected"
-        unconfirmed = self.bus.safe_stop()
-        return "safe stop: torque off sent to all servos" + (
-            f", not confirmed by {', '.join(unconfirmed)}" if unconfirmed else ", confirmed by all")
-
-    def close(self):
-        self.bus.close()
-
-
-BACKENDS = {"sim": SimBackend, "dynamixel": DynamixelBackend}
 
 
 # -- the executor ------------------------------------------------------------------------------
