@@ -164,7 +164,7 @@ def training_materials(n_per_kind=12, crop=24, seed=0, patterns=None):
                          window=crop_window(256, crop), name=s["name"]) for j, s in enumerate(variants)]
 
 
-def criterion2(n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
+def criterion2(*, n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural_steps=10000, neural_loss="weighted",
                materials_per_step=8, fraction_law="uniform", min_fraction=0.2, repeats=3, dense_views=151, seed=0,
                save_to=None, pretrained=None, baseline=None, refine_steps=0, unified_set=None, init=None,
                train_patterns=None, log=print):

@@ -558,7 +558,7 @@ def _window(grid: TexelGrid, window):
     return rs, cs
 
 
-def reconstruct_height(images, cameras, grid: TexelGrid, z_range_m=(-1e-3, 1e-3), n_levels=3, method="roy_1999",
+def reconstruct_height(images, cameras, grid: TexelGrid, *, z_range_m=(-1e-3, 1e-3), n_levels=3, method="roy_1999",
                        smoothness=0.05, coarse_to_fine=True, window=None, **options) -> HeightResult:
     """Heightfield (texel-spacing units) of the texel grid, or of one window of it, from views
     under the diffuse modeling light.

@@ -46,7 +46,7 @@ def profile(coeffs, tan_t) -> np.ndarray:
     return 1 + a * t2 + b * t2 * t2
 
 
-def fit_led_profile(rgb, K, dist, rvec, tvec, joints, rig, mask, plane_z: float = 0.0, step: int = 2) -> dict:
+def fit_led_profile(rgb, K, dist, rvec, tvec, joints, rig, mask, *, plane_z: float = 0.0, step: int = 2) -> dict:
     """Fit P(theta) on an HDR image of a flat diffuse target in the plane z = plane_z, seen by
     camera (K, dist, rvec, tvec) and lit from the commanded ``joints``; ``mask`` (H, W) marks
     the target's pixels (use its inner part: edges blur). Returns {coeffs: [a, b], rms_rel,

@@ -127,7 +127,7 @@ def unshot_joints(rig, elevations_deg, light_offset_deg=(180.0, 45.0)):
     return out
 
 
-def closed_loop(scene, rig, model, sample_index: int, configurations, scale: float = 1 / 16, spp: int = 4,
+def closed_loop(scene, rig, model, sample_index: int, configurations, *, scale: float = 1 / 16, spp: int = 4,
                 seed: int = 0, parallax: bool = False, window=None, grid: dict | None = None, progress: bool = False,
                 keep_images: bool = False, noise_floor: bool = True) -> dict:
     """Render truth and reconstruction of sample ``sample_index`` at ``configurations`` (list of

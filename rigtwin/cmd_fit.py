@@ -106,8 +106,8 @@ def run(args) -> int:
         if args.model != "neural":
             raise RigTwinError("--loss applies to --model neural only")
         cfg["loss"] = args.loss
-    m = fit_btf(data, args.model, args.latent, args.seed, args.heldout, args.train_crop or None, cfg,
-                pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty(),
+    m = fit_btf(data, args.model, args.latent, seed=args.seed, heldout=args.heldout,
+                train_crop=args.train_crop or None, config=cfg, pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty(),
                 refine_steps=args.refine_steps, density_reference=reference, threads=args.threads or None)
     print(f"{args.model}({m['latent']}) on {data.name} ({data.n_angles} configurations, {data.shape[0]}x{data.shape[1]} "
           f"texels): rms {m['rms']:.4f}, held-out angles {m.get('rms_heldout_angles', float('nan')):.4f}, "

@@ -109,8 +109,8 @@ def run(args) -> int:
             except (ValueError, AssertionError):
                 raise RigTwinError(f"--window {args.window!r}: expected row0,col0") from None
         source = str(args.model)
-    res = RC.closed_loop(scene, rig, model, args.sample, configs, scale, args.spp, args.seed, args.parallax, window, g,
-                         progress=not args.no_progress and sys.stderr.isatty(), keep_images=args.images)
+    res = RC.closed_loop(scene, rig, model, args.sample, configs, scale=scale, spp=args.spp, seed=args.seed,
+                         parallax=args.parallax, window=window, grid=g, progress=not args.no_progress and sys.stderr.isatty(), keep_images=args.images)
     res["source"] = source
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

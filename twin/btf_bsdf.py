@@ -254,7 +254,7 @@ def height_at(mi, dev: _Device, tx, ty, wrap, active):
     return v
 
 
-def parallax_point(mi, dev: _Device, tx, ty, view, wrap, active, steps: int = 24, refine: int = 6):
+def parallax_point(mi, dev: _Device, tx, ty, view, wrap, active, *, steps: int = 24, refine: int = 6):
     """Texel coordinates where the view ray through (tx, ty) on the plane of height 0 meets the
     heightfield (heights in texel units): linear search from the top, then bisection."""
     import drjit as dr
@@ -373,7 +373,8 @@ def register(mi):
             tx = dr.fma(si.uv.x, self.sx, self.ox)
             ty = dr.fma(si.uv.y, self.sy, self.oy)
             if self.parallax:
-                tx, ty = parallax_point(mi, self.dev, tx, ty, si.wi, self.wrap, active, self.steps, self.refine)
+                tx, ty = parallax_point(mi, self.dev, tx, ty, si.wi, self.wrap, active, steps=self.steps,
+                                        refine=self.refine)
             return tx, ty
 
         def _distr(self):

@@ -198,7 +198,7 @@ def summarize(rig, per_configuration: dict, exposures_s, n_configurations=None) 
     return out
 
 
-def check_scene(scene, rig, configurations, exposures_s=None, scale=1 / 32, spp=4, variant=None, iso=100.0,
+def check_scene(scene, rig, configurations, *, exposures_s=None, scale=1 / 32, spp=4, variant=None, iso=100.0,
                 progress=False) -> dict:
     """The check from the scene alone (plan time): the LED radiance of each configuration
     (dicts with id and joints) rendered at `scale`, `spp`; summarize()."""

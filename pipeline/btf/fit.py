@@ -68,7 +68,7 @@ def _linear_pca_entry(train, test, W, k, crop):
     return e
 
 
-def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, seed: int = 0, heldout: float = 0.2,
+def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: int = 0, heldout: float = 0.2,
             train_crop: int | None = 32, config: dict | None = None, pretrained=None, out_dir=None,
             progress: bool = False, baselines=("pca8", "pca16", "pca32", "linear_pca8") + INTERPOLATIONS,
             refine_steps: int = 0, density_reference=None, threads: int | None = 1) -> dict:

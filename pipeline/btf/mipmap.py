@@ -12,7 +12,7 @@ def box_down(img) -> np.ndarray:
     return 0.25 * (a[0::2, 0::2] + a[1::2, 0::2] + a[0::2, 1::2] + a[1::2, 1::2])
 
 
-def latent_mipmap_study(reconstruct, latents, mean, std, shape, light, view, levels: int = 3, truth=None) -> list:
+def latent_mipmap_study(reconstruct, latents, mean, std, shape, light, view, *, levels: int = 3, truth=None) -> list:
     """``reconstruct(latents (T, k), mean (T,), std (T,), light, view) -> (Q, T, 3)`` reflectance.
     For each mip level 1..levels: RMS difference between decoding the filtered maps and
     filtering the decoded textures, its ratio to the RMS of the filtered textures, and (with

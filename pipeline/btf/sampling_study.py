@@ -243,7 +243,7 @@ def control_scene(scene_path, seed: int | None = None):
     return scene_from_dict(d, name=f"controls:{scene_path}", base=Path(scene_path).parent)
 
 
-def sampling_study(scene, patterns, views, out_dir, samples=None, crop: int = 32, models=MODELS,
+def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int = 32, models=MODELS,
                    latent: int = 8, steps: int = 1500, warm_steps: int | None = 300, hours: str = "estimate",
                    n_reference: int = 1000, seed: int = 0, target: float | None = None, budget_hours: float | None = None,
                    divide_cosine: bool = True, rig_path=None, progress: bool = False, log=print) -> dict:

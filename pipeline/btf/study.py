@@ -42,7 +42,7 @@ def disk_grid(n: int = 48, radius: float = 1.0):
     return D.direction_from_stereo(np.stack([x[inside], y[inside]], -1)), inside
 
 
-def angular_plot(scene, rig, sample: int, window, train: D.BTFData, texel: int, view, panels: dict, path, n: int = 48):
+def angular_plot(scene, rig, sample: int, window, train: D.BTFData, texel: int, *, view, panels: dict, path, n: int = 48):
     """One texel at a fixed ``view``, light over the stereographic disk: the truth and each
     panel ``{name: fn(light (Q, 3), view (Q, 3)) -> (Q, 3) reflectance of the texel}``. Sampled
     light directions of that view are marked. Writes a PNG; returns {name: RMS against truth}."""
@@ -91,7 +91,7 @@ def angular_plot(scene, rig, sample: int, window, train: D.BTFData, texel: int, 
     return errs
 
 
-def angular_study(scene_path, out_dir, sample: int = 0, crop: int = 32, steps: int = 3000, seed: int = 0,
+def angular_study(scene_path, out_dir, *, sample: int = 0, crop: int = 32, steps: int = 3000, seed: int = 0,
                   heldout: float = 0.2, texel: int | None = None, progress: bool = False, log=print) -> dict:
     """Thesis 4.3: train on 80 % of the thesis pattern's configurations, evaluate the held-out
     20 % with each interpolation of the sampled BTF, PCA(8) + each interpolation and the neural
@@ -144,7 +144,8 @@ def angular_study(scene_path, out_dir, sample: int = 0, crop: int = 32, steps: i
     out.mkdir(parents=True, exist_ok=True)
     res["plot_texel"] = t
     res["plot_view"] = vsel.tolist()
-    res["plot_rms"] = angular_plot(scene, rig, sample, win, train, t, vsel, panels, out / "angular.png")
+    res["plot_rms"] = angular_plot(scene, rig, sample, win, train, t, view=vsel, panels=panels,
+                                   path=out / "angular.png")
     fileio.write_json(out / "angular.json", res)
     return res
 
@@ -187,7 +188,7 @@ def _material_scene(base_yaml: dict, sample: dict, seed: int):
     return scene_from_dict(d, name=f"variant:{sample['name']}")
 
 
-def unified_study(scene_path, out_dir, crop: int = 24, n_per_kind: int = 3, steps: int = 3000, neural_steps: int = 3000,
+def unified_study(scene_path, out_dir, *, crop: int = 24, n_per_kind: int = 3, steps: int = 3000, neural_steps: int = 3000,
                   config: dict | None = None, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), heldout_samples=None,
                   seed: int = 0, progress: bool = False, log=print) -> dict:
     """Train the unified model (latent 32) on twin material variants, evaluate on the scene's

@@ -329,7 +329,7 @@ class UnifiedBTF:
         w = w / torch.mean(w)
         return torch.mean(gw * (c.blend + w) * torch.abs(pred - tgt)) / (1 + c.blend)
 
-    def encode(self, values, light, view, batch: int = 256, refine_steps: int = 0, refine_angles: int = 64,
+    def encode(self, values, light, view, *, batch: int = 256, refine_steps: int = 0, refine_angles: int = 64,
                seed: int = 0, reference=None, density_k: int = DENSITY_K):
         """Latent maps of reflectance values (n, T, 3) sampled at (light, view) (n pairs, any
         n and order): (latents (T, k), mean (T,), std (T,)).
@@ -438,7 +438,7 @@ def fit_latents(decoder, z, d, x, steps, n_angles, gen, w=None):
             p.requires_grad_(True)
 
 
-def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), seed: int = 0,
+def fraction_curve(model: UnifiedBTF, data, fractions=(0.01, 0.05, 0.1, 0.2, 0.5, 1.0), *, seed: int = 0,
                    repeats: int = 1, targets: int | None = None, refine_steps: int = 0, subset: str = "random",
                    density: bool = False) -> list:
     """Thesis Fig. 5.7: error at all configurations of ``data`` when the encoder sees a random
