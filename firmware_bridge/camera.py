@@ -127,7 +127,7 @@ class TwinCamera:
     session's times are the rig's, comparable with the plan's timeline."""
 
     def __init__(self, rig, out, clock, twin=None, iso=100.0, **_):
-        from twin.capture import TruthWriter, _context, task_base
+        from twin.capture import TruthWriter, cached_context, task_base
         from twin.render import choose_variant
         from twin.scene import DEFAULT_SCENE
 
@@ -136,7 +136,7 @@ class TwinCamera:
         self.out, self.clock, self.rig = Path(out), clock, rig
         self.base = task_base(rig.source, scene_path, scale=o.get("scale", 1 / 16), spp=o.get("spp", 8),
                               seed=o.get("seed", 0), variant=choose_variant(o.get("variant")), iso=iso)
-        _, scene, _ = _context(rig.source, scene_path, self.base["scale"], iso)
+        _, scene, _ = cached_context(rig.source, scene_path, self.base["scale"], iso)
         self.truth = TruthWriter(rig, scene, self.base["scale"], out, o.get("truth_supersample", 4),
                                  meta={k: self.base[k] for k in ("seed", "spp", "variant", "iso")})
         self.overhead = rig.camera.shot_overhead_s

@@ -113,7 +113,8 @@ def registration_map(grid, h_est, h_true, cam_est, cam_true) -> np.ndarray:
     return np.hypot(tc, tr)
 
 
-def _block(a, k):
+def block_mean(a, k):
+    """Mean over k x k blocks of the first two axes (the trailing partial blocks dropped; k <= 1: ``a``)."""
     if k <= 1:
         return a
     ny, nx = (a.shape[0] // k) * k, (a.shape[1] // k) * k
@@ -245,9 +246,9 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
                     e2t += float((dt ** 2).sum())
                     t2t += float((np.where(ok[..., None], true, 0.0) ** 2).sum())
                     # box filter: a block counts when all its texels are finite
-                    okb = _block(ok.astype(float), REFLECTANCE_BLOCK) > 0.999
-                    eb = _block(np.where(ok[..., None], est, 0.0), REFLECTANCE_BLOCK)
-                    tb = _block(true, REFLECTANCE_BLOCK)
+                    okb = block_mean(ok.astype(float), REFLECTANCE_BLOCK) > 0.999
+                    eb = block_mean(np.where(ok[..., None], est, 0.0), REFLECTANCE_BLOCK)
+                    tb = block_mean(true, REFLECTANCE_BLOCK)
                     e2_i, t2_i = float(((eb - tb)[okb] ** 2).sum()), float((tb[okb] ** 2).sum())
                     e2, t2 = e2 + e2_i, t2 + t2_i
                     refl_s[i] = [e2_i, t2_i]

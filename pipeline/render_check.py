@@ -41,9 +41,9 @@ def ssim(a, b, mask, data_range: float) -> float:
 
 
 def _block(a, k):
-    from pipeline.evaluate import _block as blk
+    from pipeline.evaluate import block_mean
 
-    return blk(a, k)
+    return block_mean(a, k)
 
 
 def compare(recon, truth, mask, block: int = 1) -> dict:

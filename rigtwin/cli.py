@@ -7,7 +7,7 @@ import argparse
 import importlib
 import sys
 
-from twin.errors import EXIT_INTERNAL, EXIT_INTERRUPTED, RigTwinError
+from twin.errors import EXIT_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, RigTwinError
 
 # subcommand name -> module under rigtwin/
 COMMANDS = {
@@ -48,7 +48,10 @@ def build_parser():
 
 def main(argv=None) -> int:
     parser, handlers = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad argument (2, argparse printed its one line): the code
+        return 0 if e.code is None else e.code if isinstance(e.code, int) else EXIT_INPUT
     try:
         return int(handlers[args.command](args) or 0)
     except RigTwinError as e:  # bad input (2) or a hardware fault (3): one line

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rigtwin.args import image_scale
 from twin.errors import RigTwinError
 
 
@@ -21,7 +22,7 @@ def add_parser(sub, name):
     p.add_argument("model", nargs="?", metavar="BTF_OR_MODEL", help="BTF_DIR, PCA model or neural model folder")
     p.add_argument("--out", required=True, help="folder for render_check.json (and images with --images)")
     p.add_argument("--sample", type=int, default=0, help="sample index (default 0)")
-    p.add_argument("--scale", default="1/16", help="image scale (default 1/16)")
+    p.add_argument("--scale", type=image_scale, default="1/16", help="image scale (default 1/16)")
     p.add_argument("--spp", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--parallax", action="store_true", help="parallax mapping from the height map")
@@ -35,17 +36,6 @@ def add_parser(sub, name):
     p.add_argument("--window", help="maps' origin row0,col0 on the BTF grid (models; default 0,0)")
     p.add_argument("--images", action="store_true", help="write truth / reconstruction / difference PNGs")
     p.add_argument("--no-progress", action="store_true")
-
-
-def _scale(text):
-    try:
-        a, _, b = text.partition("/")
-        s = float(a) / float(b) if b else float(a)
-    except ValueError:
-        raise RigTwinError(f"--scale {text!r}: expected a number or a fraction such as 1/16") from None
-    if not 0 < s <= 1:
-        raise RigTwinError(f"--scale {text!r}: must lie within (0, 1]")
-    return s
 
 
 def fibonacci(n):
@@ -75,7 +65,7 @@ def run(args) -> int:
     grid = holder_grid(rig, load_physical(scene.physical))
     if not 0 <= args.sample < len(scene.samples):
         raise RigTwinError(f"--sample {args.sample}: the scene has {len(scene.samples)} samples")
-    scale = _scale(args.scale)
+    scale = args.scale
     try:
         els = [float(x) for x in args.elevations.split(",") if x.strip()]
     except ValueError:

@@ -17,7 +17,7 @@ import sys
 
 
 def add_parser(sub, name):
-    from rigtwin.cmd_simulate import _scale
+    from rigtwin.args import image_scale
 
     p = sub.add_parser(name, help="run a plan on the simulated, emulated or real rig (resumable)",
                        description=__doc__.split("\n\n")[0])
@@ -46,7 +46,7 @@ def add_parser(sub, name):
                    help="virtual seconds per real second (emulated bus or sim only; default 1)")
     p.add_argument("--rig", help="rig description YAML (default: the plan's, from plan_details.json)")
     p.add_argument("--scene", help="camera twin: scene YAML (default: scenes/default.yaml)")
-    p.add_argument("--scale", type=_scale, default=1 / 16, help="camera twin: image scale, 0.0625 or 1/16 (default 1/16)")
+    p.add_argument("--scale", type=image_scale, default=1 / 16, help="camera twin: image scale, 0.0625 or 1/16 (default 1/16)")
     p.add_argument("--spp", type=int, default=8, help="camera twin: samples per pixel (default 8)")
     p.add_argument("--seed", type=int, default=0, help="camera twin: seed of the render and sensor noise")
     p.add_argument("--no-progress", action="store_true", help="no progress display")

@@ -5,13 +5,7 @@ import sys
 import time
 from pathlib import Path
 
-
-def _scale(text):
-    """'0.125' or '1/8'."""
-    if "/" in text:
-        a, b = text.split("/", 1)
-        return float(a) / float(b)
-    return float(text)
+from rigtwin.args import image_scale
 
 
 def add_parser(sub, name):
@@ -25,7 +19,7 @@ def add_parser(sub, name):
     p.add_argument("--plan", required=True, help="plan folder (rigtwin plan --out)")
     p.add_argument("--out", required=True, metavar="SESSION_DIR", help="session folder (must not hold a session)")
     p.add_argument("--rig", help="rig YAML (default: the plan's)")
-    p.add_argument("--scale", type=_scale, default=0.125, help="image scale, 1 = 8688x5792 (default 1/8)")
+    p.add_argument("--scale", type=image_scale, default=0.125, help="image scale, 1 = 8688x5792 (default 1/8)")
     p.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16)")
     p.add_argument("--configs", help="subset: N (first N in visiting order), a:b, or plan ids i,j,k")
     p.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")

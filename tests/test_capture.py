@@ -70,6 +70,6 @@ def test_same_seed_same_files(tiny):
 def test_bad_scale_and_existing_session(capsys, tiny):
     root, args = tiny
     assert main([*args[:-1], "--scale", "2", "--out", str(root / "c")]) == 2
-    assert "--scale must lie within (0, 1]" in capsys.readouterr().err
+    assert "--scale: must lie within (0, 1]" in capsys.readouterr().err
     assert main(args + ["--out", str(root / "a")]) == 2
     assert "already holds a session" in capsys.readouterr().err

@@ -49,7 +49,7 @@ def _render_seed(seed, kind, key) -> int:
     return int(np.random.SeedSequence([int(seed), _KIND_CODE[kind], int(key), 99]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def _context(rig_path, scene_path, scale, iso):
+def cached_context(rig_path, scene_path, scale, iso):
     """Rig, scene and sensor, loaded once per process (dask workers load their own)."""
     key = (str(rig_path), str(scene_path), scale, iso)
     if key not in _CACHE:
@@ -100,7 +100,7 @@ def render_unit(task) -> dict:
     from twin.dng import write_dng
     from twin.render import render_radiance
 
-    rig, scene, sensor = _context(task["rig"], task["scene"], task["scale"], task["iso"])
+    rig, scene, sensor = cached_context(task["rig"], task["scene"], task["scale"], task["iso"])
     unit, shots = task["unit"], task["shots"]
     code, key = unit_key(unit)
     q = np.asarray(task["q"], float)
@@ -245,7 +245,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
             from twin.rig import DEFAULT_RIG
 
             rig_path = DEFAULT_RIG
-    rig, scene, sensor = _context(rig_path, scene_path, scale, iso)
+    rig, scene, sensor = cached_context(rig_path, scene_path, scale, iso)
     if rig.sha256 != plan.get("rig_sha256"):
         raise RigTwinError(f"{plan_dir / 'plan.json'}: planned for another rig (sha256 {plan.get('rig_sha256', '?')[:12]}, "
                            f"{rig_path} is {rig.sha256[:12]})")

@@ -187,7 +187,8 @@ def crop_texels(shape, size: int):
 # sources
 
 
-def _record_dirs(rec: dict):
+def record_dirs(rec: dict):
+    """(light, view) unit vectors of a manifest record: its light_dir/view_dir or light/view, else its texture name."""
     from pipeline import btf_io
 
     for lk, vk in (("light_dir", "view_dir"), ("light", "view")):
@@ -215,7 +216,7 @@ def load_btf_dir(path, window=None) -> BTFData:
             raise RigTwinError(f"{btf_io.texture_path(path, rec)}: expected an RGB texture, got shape {img.shape}")
         if not np.all(np.isfinite(img)):
             continue
-        lgt, v = _record_dirs(rec)
+        lgt, v = record_dirs(rec)
         vals.append(img.reshape(-1, 3))
         Ls.append(lgt / np.linalg.norm(lgt))
         Vs.append(v / np.linalg.norm(v))

@@ -35,7 +35,8 @@ DECODER_WIDTH = 106  # thesis 4.2.2: chosen so the decoder matches PCA(8)'s V on
 DECODER_HIDDEN = 4
 
 
-def _torch():
+def torch_module():
+    """torch, imported on first use (`rigtwin` loads it only for the neural models)."""
     import torch
 
     return torch
@@ -44,7 +45,7 @@ def _torch():
 def set_determinism(seed: int, threads: int | None = 1):
     """Same seed, same metrics: seeded torch, deterministic kernels, and (default) one thread
     (reductions over threads may add in a different order)."""
-    torch = _torch()
+    torch = torch_module()
     torch.manual_seed(seed)
     torch.use_deterministic_algorithms(True)
     if threads:
@@ -52,7 +53,7 @@ def set_determinism(seed: int, threads: int | None = 1):
 
 
 def make_decoder(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN):
-    nn = _torch().nn
+    nn = torch_module().nn
     layers, d = [], latent + 4
     for _ in range(hidden):
         layers += [nn.Linear(d, width), nn.ReLU()]
@@ -70,7 +71,7 @@ def decoder_parameters(latent: int, width: int = DECODER_WIDTH, hidden: int = DE
 
 
 def make_conv_encoder(n_angles: int, latent: int, channels: int = 16, kernel: int = 7, norm: str = "none"):
-    nn = _torch().nn
+    nn = torch_module().nn
     pad = kernel // 2
     nl = (lambda: nn.BatchNorm1d(channels)) if norm == "batch" else (lambda: nn.Identity())
     return nn.Sequential(
@@ -138,7 +139,7 @@ class NeuralBTF:
         self.order = None  # permutation of the training configurations for the encoder
 
     def _enc_input(self, y, texels):
-        torch = _torch()
+        torch = torch_module()
         x = y[np.ix_(self.order, np.asarray(texels))]  # (P, B, 3); y[order] would copy all texels
         return torch.from_numpy(np.ascontiguousarray(np.transpose(x, (1, 2, 0))))  # (B, 3, P)
 
@@ -146,7 +147,7 @@ class NeuralBTF:
         """Train on preprocessed values y (P, T, 3) at configurations (light, view), texels
         ``texels`` (indices into T); ``whitening`` (dataset.Whitening of y's T texels) for the
         reflectance loss. Returns {'loss': final smoothed loss, 'train_time_s', 'cpu_time_s'}."""
-        torch = _torch()
+        torch = torch_module()
         c = self.config
         P = y.shape[0]
         if P != self.n_angles:
@@ -247,7 +248,7 @@ class NeuralBTF:
 
     def encode(self, y, batch: int = 256) -> np.ndarray:
         """(T, k) latent map of all texels of y (P, T, 3) (the training configurations)."""
-        torch = _torch()
+        torch = torch_module()
         out = []
         with torch.no_grad():
             for t0 in range(0, y.shape[1], batch):
@@ -296,7 +297,7 @@ class _Monitor:
         return float(np.sqrt(np.mean((self._out(yy) - self.y) ** 2)))
 
     def rms(self) -> float:
-        torch = _torch()
+        torch = torch_module()
         enc = self.net.encoder
         was = enc.training
         enc.eval()
@@ -307,12 +308,12 @@ class _Monitor:
 
 
 def torch_index(idx):
-    return _torch().from_numpy(np.asarray(idx, np.int64))
+    return torch_module().from_numpy(np.asarray(idx, np.int64))
 
 
 def decode_torch(decoder, latents, light, view, batch: int = 1 << 16, dirs=None) -> np.ndarray:
     """All texels x all pairs: (Q, T, 3); ``dirs`` (Q, 4) stereographic pairs instead of light, view."""
-    torch = _torch()
+    torch = torch_module()
     lat = torch.from_numpy(np.asarray(latents, np.float32))
     d = dirs if dirs is not None else torch.from_numpy(
         stereo_pairs(np.asarray(light).reshape(-1, 3), np.asarray(view).reshape(-1, 3)))

@@ -270,7 +270,7 @@ def load_render_model(path, window=None) -> RenderModel:
 def _load_btf_dir(p, window):
     from pipeline import btf_io
 
-    from .dataset import _record_dirs
+    from .dataset import record_dirs
 
     man = btf_io.read_manifest(p)
     ny, nx = man["grid"]["shape"]
@@ -280,7 +280,7 @@ def _load_btf_dir(p, window):
         img = np.asarray(img, np.float32)
         if img.ndim != 3 or img.shape[2] != 3:
             raise RigTwinError(f"{btf_io.texture_path(p, rec)}: expected an RGB texture, got shape {img.shape}")
-        lgt, v = _record_dirs(rec)
+        lgt, v = record_dirs(rec)
         vals.append(np.nan_to_num(img, nan=0.0))  # texels outside an image: black
         L.append(lgt / np.linalg.norm(lgt))
         V.append(v / np.linalg.norm(v))

@@ -34,7 +34,7 @@ import numpy as np
 from twin.errors import RigTwinError
 
 from .dataset import LOG_EPS, stereo_pairs
-from .neural import DECODER_HIDDEN, DECODER_WIDTH, _torch, make_decoder
+from .neural import DECODER_HIDDEN, DECODER_WIDTH, make_decoder, torch_module
 
 DENSITY_K = 6
 """neighbours in density_weights' density estimates (6, 16 and 40 tried: README, criterion 2)"""
@@ -101,7 +101,7 @@ HALF_VECTOR = ("none", "decoder", "both")
 def _half_vector_module(offset: int):
     """A layer appending the stereographic half vector (2 values) of the stereographic (light,
     view) at columns offset..offset+3 of its input (..., n) -> (..., n + 2)."""
-    torch = _torch()
+    torch = torch_module()
 
     def unit(s):
         r2 = (s * s).sum(-1, keepdim=True)
@@ -120,7 +120,7 @@ def _half_vector_module(offset: int):
 
 
 def _modules(c: UnifiedConfig):
-    torch = _torch()
+    torch = torch_module()
     nn = torch.nn
     if c.half_vector not in HALF_VECTOR:
         raise RigTwinError(f"unknown unified half_vector {c.half_vector!r} (expected none, decoder or both)")
@@ -165,14 +165,14 @@ def sensitivity(logv, sd, power: int = 1):
     """First-order reflectance sensitivity of log-whitened values, ((x + eps) s)^power, from log
     values logv (P, B, 3) and the texels' std sd (B,), as a (B, P, 3) tensor (the weighted
     losses' weights before their normalisation)."""
-    torch = _torch()
+    torch = torch_module()
     return torch.from_numpy(np.ascontiguousarray(np.transpose((np.exp(logv) * sd[None, :, None]) ** power, (1, 0, 2))))
 
 
 def grazing_weights(dirs, g: float):
     """Per-configuration loss weights 1 + g (sin^2 theta_l + sin^2 theta_v) / 2 at mean 1, from
     stereographic (light, view) dirs (n, 4) (tensor): (n,)."""
-    torch = _torch()
+    torch = torch_module()
     r2 = torch.stack([dirs[:, 0] ** 2 + dirs[:, 1] ** 2, dirs[:, 2] ** 2 + dirs[:, 3] ** 2], -1)
     sin2 = 4 * r2 / (1 + r2) ** 2  # sin theta = 2 r / (1 + r^2) for r = tan(theta / 2)
     w = 1 + g * sin2.mean(-1)
@@ -232,7 +232,7 @@ class UnifiedBTF:
 
     def fit(self, materials, seed: int = 0, progress: bool = False, log=None) -> dict:
         """materials: list of BTFData (any angular sampling each). Returns timing and loss."""
-        torch = _torch()
+        torch = torch_module()
         c = self.config
         if not materials:
             raise RigTwinError("unified model: no training materials")
@@ -301,7 +301,7 @@ class UnifiedBTF:
         (P, T, 3), a random 20-100 % of its angles in, the loss on ``loss_angles`` of them
         (``warm``: the plain L2, for weighted_l2's warm-up); dirs (P, 4) its configurations and
         w (P, 3, m) the angular MLP's weights at them."""
-        torch = _torch()
+        torch = torch_module()
         c = self.config
         P, T, _ = lg.shape
         b = rng.choice(T, size=min(n_texels, T), replace=False)
@@ -345,7 +345,7 @@ class UnifiedBTF:
         weighted_l2 refines with its weights and blend). Not in the thesis; it
         costs T x refine_steps x refine_angles decoder evaluations (held-out twin corduroy,
         576 texels, 300 steps: 85-100 s on one CPU thread, RMS 0.0074 to 0.0046)."""
-        torch = _torch()
+        torch = torch_module()
         if refine_steps < 0 or refine_angles < 1:
             raise RigTwinError(f"unified encode: refine_steps ({refine_steps}) must be >= 0 and refine_angles "
                                f"({refine_angles}) >= 1")
@@ -388,7 +388,7 @@ def with_half_vector(net: UnifiedBTF, mode: str) -> UnifiedBTF:
     """A copy of ``net`` (half_vector none) taking the half vector too (``mode`` decoder or
     both) and computing the same function: the weights of the new inputs are zero, every other
     weight is ``net``'s. For training a saved model on with the extra input."""
-    torch = _torch()
+    torch = torch_module()
     if net.config.half_vector != "none" or mode not in HALF_VECTOR[1:]:
         raise RigTwinError(f"with_half_vector: from half_vector 'none' to decoder or both, not from "
                            f"{net.config.half_vector!r} to {mode!r}")
@@ -414,7 +414,7 @@ def fit_latents(decoder, z, d, x, steps, n_angles, gen, w=None):
     (n, 4) through the frozen ``decoder``: Adam lr 1e-2 with cosine decay, the (w-weighted, w
     (B, n, 3) when given) squared error at ``n_angles`` random samples per step (torch
     Generator ``gen``). The decoder's parameters are left as they were."""
-    torch = _torch()
+    torch = torch_module()
     frozen = [p for p in decoder.parameters() if p.requires_grad]
     for p in frozen:
         p.requires_grad_(False)
@@ -514,7 +514,7 @@ def subset_error_sources(model: UnifiedBTF, data, fraction: float = 0.2, seed: i
     ``subset_features_full_whitening``: the encoder fed the subset whitened with the full
     ABRDF's statistics, reconstructed with those; ``full_features_subset_whitening``: the latent
     from all angles, reconstructed with the subset's statistics; and ``full`` (all angles)."""
-    torch = _torch()
+    torch = torch_module()
     rng = np.random.default_rng([seed, 11])
     lg = np.log(np.maximum(data.values, 0) + model.eps)
     mu_f, sd_f = whiten_subset(lg, np.arange(len(lg)))
