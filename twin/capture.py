@@ -70,7 +70,12 @@ def parse_configs(spec, n_total):
     try:
         if ":" in spec:
             a, b = (int(x) if x else None for x in spec.split(":", 1))
-            return list(range(n_total))[slice(a, b)], None
+            positions = list(range(n_total))[slice(a, b)]
+            if any(x is not None and x > n_total for x in (a, b)):
+                raise RigTwinError(f"--configs {spec}: the plan has only {n_total} configurations")
+            if not positions:
+                raise RigTwinError(f"--configs {spec}: selects no configuration (the plan has {n_total})")
+            return positions, None
         if "," in spec:
             return None, [int(x) for x in spec.split(",") if x.strip()]
         n = int(spec)
@@ -264,6 +269,10 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
     units = session_units(plan, chosen, calibration)
     cshots = configuration_shots(rig)
     tasks = [dict(base, unit=u, q=q, shots=sh or cshots, staging=str(staging)) for u, q, sh, _ in units]
+    if scheduler:  # before anything is written: an address where nothing answers leaves no session behind
+        from twin.cluster import connect
+
+        client = connect(scheduler)
     out.mkdir(parents=True, exist_ok=True)
     fileio.write_bytes(out / PLAN_COPY, plan_bytes)
     session = new_session_record(plan_dir, plan_bytes, rig, scene.physical)
@@ -276,9 +285,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
 
     t0 = time.perf_counter()
     if scheduler:
-        from dask.distributed import Client
-
-        with Client(scheduler, timeout="10s") as client:
+        with client:
             futures = client.map(render_unit, tasks, pure=False)
             results = [f.result() for f in bar(futures, "render (dask)")]
     else:
