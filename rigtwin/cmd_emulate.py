@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rigtwin.args import nonnegative_int, positive_float
 from twin.errors import RigTwinError
 
 
@@ -24,11 +25,11 @@ def add_parser(subparsers, name):
                                description=__doc__.split("\n\n")[0])
     sp.add_argument("--rig", required=True, help="rig description (rig.yaml)")
     sp.add_argument("--link", required=True, help="path of the symlink to create to the pseudo-terminal")
-    sp.add_argument("--time-scale", type=float, default=1.0, help="virtual servo seconds per real second")
+    sp.add_argument("--time-scale", type=positive_float, default=1.0, help="virtual servo seconds per real second")
     sp.add_argument("--fault", action="append", default=[], metavar="SPEC",
                     help="inject a fault, e.g. noreply:id=2, late:id=1,delay_ms=50, crc:id=3,every=5, "
                          "overload:id=2,after_s=3, overheat:id=4, powerloss:after_s=2, stuck:id=2,after_s=1")
-    sp.add_argument("--seed", type=int, default=0, help="seed of the generator for faults with p=")
+    sp.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the generator for faults with p=")
 
 
 def run(args) -> int:

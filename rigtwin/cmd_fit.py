@@ -6,6 +6,7 @@ import sys
 import time
 from pathlib import Path
 
+from rigtwin.args import fraction, nonnegative_int, positive_float, positive_int
 from twin.errors import RigTwinError
 
 
@@ -17,19 +18,19 @@ def add_parser(sub, name):
                                    "SCENE, the twin's truth for a sampling pattern.")
     p.add_argument("source", nargs="?", help="BTF_DIR or CAPTURE_DIR (omit with --truth)")
     p.add_argument("--truth", metavar="SCENE", help="evaluate the twin's truth of this scene YAML instead")
-    p.add_argument("--sample", type=int, default=0, help="sample index (truth sources, default 0)")
+    p.add_argument("--sample", type=nonnegative_int, default=0, help="sample index (truth sources, default 0)")
     p.add_argument("--pattern", default="thesis", help="truth: sampling pattern of twin.sampling (default thesis)")
-    p.add_argument("--crop", type=int, default=64, help="truth: centred crop side in texels (default 64)")
+    p.add_argument("--crop", type=positive_int, default=64, help="truth: centred crop side in texels (default 64)")
     p.add_argument("--window", help="BTF_DIR / capture: texel window r0:r1,c0:c1 (default all)")
     p.add_argument("--model", choices=("pca", "neural", "unified"), default="neural")
     p.add_argument("--latent", type=int, default=8, help="latent coefficients per texel (default 8)")
     p.add_argument("--out", required=True, help="MODEL_DIR")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--heldout", type=float, default=0.2, help="held-out fraction of configurations (default 0.2)")
-    p.add_argument("--train-crop", type=int, default=32, help="train on the centred square of this side (0: all texels)")
-    p.add_argument("--steps", type=int, help="optimiser steps (neural default 6000)")
-    p.add_argument("--batch", type=int, help="texels per step")
-    p.add_argument("--lr", type=float, help="learning rate")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--heldout", type=fraction, default=0.2, help="held-out fraction of configurations (default 0.2)")
+    p.add_argument("--train-crop", type=nonnegative_int, default=32, help="train on the centred square of this side (0: all texels)")
+    p.add_argument("--steps", type=positive_int, help="optimiser steps (neural default 6000)")
+    p.add_argument("--batch", type=positive_int, help="texels per step")
+    p.add_argument("--lr", type=positive_float, help="learning rate")
     p.add_argument("--optimizer", choices=("adam", "sgd"), help="neural: adam (default) or sgd (thesis)")
     p.add_argument("--loss", choices=("preprocessed", "weighted", "reflectance"),
                    help="neural: preprocessed (thesis L2 on log-whitened values), weighted (that L2 with "
@@ -43,7 +44,7 @@ def add_parser(sub, name):
                    help="unified: weight the encoder's input configurations by their density against this "
                         "sampling pattern of twin.sampling (the one the model was trained on, e.g. thesis), for a "
                         "capture on another or an uneven pattern (not in the thesis; README)")
-    p.add_argument("--threads", type=int, default=1,
+    p.add_argument("--threads", type=nonnegative_int, default=1,
                    help="neural: torch threads (default 1, the count the defaults were measured with; 0: all cores; "
                         "the same seed and count give the same metrics, another count another trajectory)")
     p.add_argument("--no-progress", action="store_true")
@@ -85,6 +86,8 @@ def run(args) -> int:
             raise RigTwinError(f"--density-reference: {e}") from None
         reference = D.pattern_configurations(pattern, load_rig(DEFAULT_RIG))
     if args.truth:
+        if args.window:
+            raise RigTwinError("--window applies to a BTF_DIR or capture source; the truth's texels are chosen by --crop")
         data = truth_source(args.truth, args.sample, args.pattern, args.crop)
     elif args.source:
         src = Path(args.source)

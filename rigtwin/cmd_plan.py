@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from rigtwin.args import image_scale
 from twin.errors import RigTwinError
 from twin.rig import DEFAULT_RIG, load_rig
 from twin.sampling import PATTERNS, make_pattern
@@ -34,7 +35,7 @@ def add_parser(sub, name):
     p.add_argument("--budget-hours", type=float, help="warn when the plan takes longer (default: the rig's protocol)")
     p.add_argument("--exposures", metavar="S,S,...",
                    help="the primary-light bracket in seconds, replacing the rig protocol's exposure_stack_s")
-    p.add_argument("--exposure-scale", type=float, default=1 / 32,
+    p.add_argument("--exposure-scale", type=image_scale, default=1 / 32,
                    help="render scale of the exposure check (default 1/32: 0.2 s per configuration on 2 cores)")
     p.add_argument("--tsp", choices=("elkai", "2opt"), default="elkai", help="ordering solver (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

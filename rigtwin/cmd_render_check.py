@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rigtwin.args import image_scale
+from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_int
 from twin.errors import RigTwinError
 
 
@@ -21,18 +21,18 @@ def add_parser(sub, name):
     p.add_argument("capture_dir", metavar="CAPTURE", help="capture folder, or a scene YAML (default rig, nothing shot)")
     p.add_argument("model", nargs="?", metavar="BTF_OR_MODEL", help="BTF_DIR, PCA model or neural model folder")
     p.add_argument("--out", required=True, help="folder for render_check.json (and images with --images)")
-    p.add_argument("--sample", type=int, default=0, help="sample index (default 0)")
+    p.add_argument("--sample", type=nonnegative_int, default=0, help="sample index (default 0)")
     p.add_argument("--scale", type=image_scale, default="1/16", help="image scale (default 1/16)")
-    p.add_argument("--spp", type=int, default=4)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--spp", type=positive_int, default=4)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--parallax", action="store_true", help="parallax mapping from the height map")
     p.add_argument("--elevations", default="10,20,30,45,60,75,85",
                    help="view elevations (deg) of the configurations not shot (comma list)")
-    p.add_argument("--shot", type=int, default=4, help="how many of the capture's configurations to add (default 4)")
-    p.add_argument("--truth-dense", type=int, metavar="N",
+    p.add_argument("--shot", type=nonnegative_int, default=4, help="how many of the capture's configurations to add (default 4)")
+    p.add_argument("--truth-dense", type=positive_int, metavar="N",
                    help="the twin's truth on N Fibonacci views x N lights instead of BTF_OR_MODEL")
-    p.add_argument("--ring-deg", type=float, default=1.5, help="--truth-dense: ring around each photo's directions")
-    p.add_argument("--crop", type=int, default=48, help="--truth-dense: centred crop side in texels (default 48)")
+    p.add_argument("--ring-deg", type=positive_float, default=1.5, help="--truth-dense: ring around each photo's directions")
+    p.add_argument("--crop", type=positive_int, default=48, help="--truth-dense: centred crop side in texels (default 48)")
     p.add_argument("--window", help="maps' origin row0,col0 on the BTF grid (models; default 0,0)")
     p.add_argument("--images", action="store_true", help="write truth / reconstruction / difference PNGs")
     p.add_argument("--no-progress", action="store_true")

@@ -17,7 +17,7 @@ import sys
 
 
 def add_parser(sub, name):
-    from rigtwin.args import image_scale
+    from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_int
 
     p = sub.add_parser(name, help="run a plan on the simulated, emulated or real rig (resumable)",
                        description=__doc__.split("\n\n")[0])
@@ -38,17 +38,17 @@ def add_parser(sub, name):
     p.add_argument("--yes", action="store_true", help="answer every operator prompt (unattended runs)")
     p.add_argument("--operator-script", metavar="FILE", help="operator answers, one line per prompt ('stop' stops)")
     p.add_argument("--no-calibration", action="store_true", help="shoot the configurations only")
-    p.add_argument("--command-timeout-s", type=float, default=120.0,
+    p.add_argument("--command-timeout-s", type=positive_float, default=120.0,
                    help="longest a camera command may take, real s (default: %(default)s)")
     p.add_argument("--out", required=True, metavar="SESSION_DIR", help="session folder")
     p.add_argument("--resume", action="store_true", help="continue the session in SESSION_DIR")
-    p.add_argument("--time-scale", type=float, default=1.0,
+    p.add_argument("--time-scale", type=positive_float, default=1.0,
                    help="virtual seconds per real second (emulated bus or sim only; default 1)")
     p.add_argument("--rig", help="rig description YAML (default: the plan's, from plan_details.json)")
     p.add_argument("--scene", help="camera twin: scene YAML (default: scenes/default.yaml)")
     p.add_argument("--scale", type=image_scale, default=1 / 16, help="camera twin: image scale, 0.0625 or 1/16 (default 1/16)")
-    p.add_argument("--spp", type=int, default=8, help="camera twin: samples per pixel (default 8)")
-    p.add_argument("--seed", type=int, default=0, help="camera twin: seed of the render and sensor noise")
+    p.add_argument("--spp", type=positive_int, default=8, help="camera twin: samples per pixel (default 8)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="camera twin: seed of the render and sensor noise")
     p.add_argument("--no-progress", action="store_true", help="no progress display")
 
 

@@ -5,7 +5,7 @@ import sys
 import time
 from pathlib import Path
 
-from rigtwin.args import image_scale
+from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_int
 
 
 def add_parser(sub, name):
@@ -20,11 +20,11 @@ def add_parser(sub, name):
     p.add_argument("--out", required=True, metavar="SESSION_DIR", help="session folder (must not hold a session)")
     p.add_argument("--rig", help="rig YAML (default: the plan's)")
     p.add_argument("--scale", type=image_scale, default=0.125, help="image scale, 1 = 8688x5792 (default 1/8)")
-    p.add_argument("--spp", type=int, default=16, help="samples per pixel (default 16)")
+    p.add_argument("--spp", type=positive_int, default=16, help="samples per pixel (default 16)")
     p.add_argument("--configs", help="subset: N (first N in visiting order), a:b, or plan ids i,j,k")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random stream (default 0)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of every random stream (default 0)")
     p.add_argument("--variant", help="Mitsuba variant (default: CUDA, else LLVM with the libLLVM guard, else scalar)")
-    p.add_argument("--iso", type=float, default=100.0, help="ISO of every shot (default 100)")
+    p.add_argument("--iso", type=positive_float, default=100.0, help="ISO of every shot (default 100)")
     p.add_argument("--no-calibration", action="store_true", help="skip the plan's calibration stages")
     p.add_argument("--scheduler", help="dask.distributed scheduler address, e.g. tcp://HOST:8786 (default: local)")
     p.add_argument("--no-progress", action="store_true")

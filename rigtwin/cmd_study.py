@@ -7,6 +7,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from rigtwin.args import nonnegative_int, positive_int
 from twin.errors import RigTwinError
 
 
@@ -17,7 +18,7 @@ def add_parser(sub, name):
                        description="Studies evaluated from the twin's truth (no rendering): sampling, angular, unified.")
     p.add_argument("what", choices=("sampling", "angular", "unified"))
     p.add_argument("--scene", default=str(DEFAULT_SCENE), help="scene YAML (default: %(default)s)")
-    p.add_argument("--sample", type=int, help="sample index (angular, default 0; sampling: default every sample)")
+    p.add_argument("--sample", type=nonnegative_int, help="sample index (angular, default 0; sampling: default every sample)")
     p.add_argument("--controls", action="store_true",
                    help="sampling: study the known-answer controls (a Lambertian and a smooth glossy sample) instead "
                         "of the scene's samples")
@@ -35,12 +36,12 @@ def add_parser(sub, name):
     p.add_argument("--models", default="interp,pca,neural", help="sampling: interp, pca, neural")
     p.add_argument("--hours", choices=("estimate", "plan"), default="estimate",
                    help="sampling: capture hours from a cheap estimate (default) or twin.plan.make_plan (slow)")
-    p.add_argument("--crop", type=int, help="texel crop side (sampling/angular 32, unified 24)")
-    p.add_argument("--steps", type=int, help="neural / unified optimiser steps (sampling: of each sample's first neural fit)")
-    p.add_argument("--reference", type=int, default=1000, help="sampling: reference (light, view) pairs")
-    p.add_argument("--variants", type=int, default=3, help="unified: training variants per material kind")
-    p.add_argument("--neural-steps", type=int, default=3000, help="unified: steps of each per-material neural(8) reference")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--crop", type=positive_int, help="texel crop side (sampling/angular 32, unified 24)")
+    p.add_argument("--steps", type=positive_int, help="neural / unified optimiser steps (sampling: of each sample's first neural fit)")
+    p.add_argument("--reference", type=positive_int, default=1000, help="sampling: reference (light, view) pairs")
+    p.add_argument("--variants", type=positive_int, default=3, help="unified: training variants per material kind")
+    p.add_argument("--neural-steps", type=positive_int, default=3000, help="unified: steps of each per-material neural(8) reference")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--no-progress", action="store_true")
 
 

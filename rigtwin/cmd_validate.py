@@ -6,6 +6,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from rigtwin.args import nonnegative_int
 from twin.errors import RigTwinError
 
 
@@ -27,7 +28,7 @@ def add_parser(sub, name):
     p.add_argument("--out", required=True, metavar="DIR")
     p.add_argument("--thresholds", metavar="FILE", help="YAML figure -> bound; exit 1 when one is exceeded")
     p.add_argument("--scheduler", help="dask.distributed scheduler for rendering and processing, tcp://HOST:8786")
-    p.add_argument("--seed", type=int, help="seed of every random stream (default 0)")
+    p.add_argument("--seed", type=nonnegative_int, help="seed of every random stream (default 0)")
     p.add_argument("--no-progress", action="store_true")
 
 

@@ -200,6 +200,17 @@ def record_dirs(rec: dict):
             btf_io.direction_from_theta_phi_deg(p["theta_v_deg"], p["phi_v_deg"]))
 
 
+def check_window(window, shape, source) -> None:
+    """RigTwinError naming ``--window`` and the texture size when the window (row slice, column
+    slice) reaches past a (rows, cols) texture of ``source`` (refused, not clamped)."""
+    if window is None:
+        return
+    (r, c), (h, w) = window, shape[:2]
+    if (r.stop is not None and r.stop > h) or (c.stop is not None and c.stop > w):
+        raise RigTwinError(f"--window {r.start}:{r.stop},{c.start}:{c.stop}: past the {h}x{w} texels "
+                           f"(rows x columns) of {source}")
+
+
 def load_btf_dir(path, window=None) -> BTFData:
     """Read a BTF_DIR (docs/pipeline.md) through ``pipeline.btf_io``; ``window`` = (row slice,
     column slice) of the texel grid (default all). Directions from the manifest's vectors, else
@@ -210,8 +221,9 @@ def load_btf_dir(path, window=None) -> BTFData:
     path = Path(path)
     man = btf_io.read_manifest(path)
     vals, Ls, Vs, ids = [], [], [], []
-    for rec, img in btf_io.iter_textures(path, man, window=window):
-        img = np.asarray(img, np.float32)
+    for rec, img in btf_io.iter_textures(path, man):
+        check_window(window, img.shape, btf_io.texture_path(path, rec))
+        img = np.asarray(img if window is None else img[window], np.float32)
         if img.ndim != 3 or img.shape[2] != 3:
             raise RigTwinError(f"{btf_io.texture_path(path, rec)}: expected an RGB texture, got shape {img.shape}")
         if not np.all(np.isfinite(img)):
@@ -263,6 +275,7 @@ def load_truth_capture(capture_dir, sample: int = 0, window=None) -> BTFData:
                 raise RigTwinError(f"{f}: no array {key!r}")
             a = z[key]
         if window is not None:
+            check_window(window, a.shape, f)
             a = a[window]
         if "view_dir" in rec and "light_dir" in rec:
             v, lgt = np.asarray(rec["view_dir"], float), np.asarray(rec["light_dir"], float)
