@@ -64,6 +64,8 @@ def calibration_overrides(rig, modeling_views=None, target_views=None, no_photon
 
 def run(args) -> int:
     t0 = time.perf_counter()
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise RigTwinError(f"--out {args.out}: exists and is not a folder")
     rig = load_rig(args.rig)
     if args.budget_hours is not None:
         if not (math.isfinite(args.budget_hours) and args.budget_hours > 0):

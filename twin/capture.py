@@ -241,6 +241,9 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
         cfgs = plan["configurations"]
     except (OSError, json.JSONDecodeError, KeyError) as e:
         raise RigTwinError(f"{plan_dir / 'plan.json'}: not a readable plan ({e})") from None
+    from twin.session import check_plan_joints
+
+    check_plan_joints(plan, plan_dir / "plan.json")
     if (out / SESSION).exists() or (out / JOURNAL).exists():
         raise SessionError(f"{out} already holds a session: choose a new --out")
     if rig_path is None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 
@@ -109,6 +110,26 @@ def read_plan_copy(session_dir) -> tuple:
         raise SessionError(f"{path}: missing; is {session_dir} a session folder (rigtwin run / simulate --out)?") from None
     except ValueError as e:
         raise SessionError(f"{path}: not valid JSON ({e})") from None
+
+
+def check_plan_joints(plan: dict, path) -> None:
+    """SessionError naming the configuration or calibration stage and the joint of ``plan``
+    (plan.json's dict, read from ``path``) whose planned value is not a finite number (json reads
+    NaN and Infinity): checked before any motion or rendering."""
+    from twin.rig import JOINT_NAMES
+
+    units = [("configuration", u) for u in plan.get("configurations") or ()]
+    units += [("calibration stage", u) for u in plan.get("calibration_stages") or ()]
+    for kind, u in units:
+        if not isinstance(u, dict):
+            raise SessionError(f"{path}: a {kind} is not an object: {u!r}")
+        name = f"{kind} {u.get('id', '?')}"
+        q = u.get("joints")
+        if not isinstance(q, list) or len(q) != len(JOINT_NAMES):
+            raise SessionError(f"{path}: {name}: joints: expected {len(JOINT_NAMES)} numbers, got {q!r}")
+        for joint, v in zip(JOINT_NAMES, q):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise SessionError(f"{path}: {name}: joint {joint} = {v!r}: not a finite number")
 
 
 def session_sha256(session_dir) -> str:
