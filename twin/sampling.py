@@ -214,6 +214,10 @@ def _row_vector(it, where) -> np.ndarray:
             az, el = float(it["az_deg"]), float(it["el_deg"])
             if not (math.isfinite(az) and math.isfinite(el)):
                 raise RigTwinError(f"{where}: NaN or infinite angle")
+            if not 0 <= el <= 90:  # refused, not wrapped: 400 is a typo, not 40
+                raise RigTwinError(f"{where}: el_deg {el:g} outside [0, 90]")
+            if not -360 <= az <= 360:
+                raise RigTwinError(f"{where}: az_deg {az:g} outside [-360, 360]")
             return direction_from_angles(math.radians(az), math.radians(el))
         vec = np.array([float(x) for x in it])
     except (KeyError, TypeError, ValueError):
