@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_int
 from twin.errors import RigTwinError
 
 
@@ -20,32 +21,21 @@ def add_parser(sub, name):
     p.add_argument("capture_dir", metavar="CAPTURE", help="capture folder, or a scene YAML (default rig, nothing shot)")
     p.add_argument("model", nargs="?", metavar="BTF_OR_MODEL", help="BTF_DIR, PCA model or neural model folder")
     p.add_argument("--out", required=True, help="folder for render_check.json (and images with --images)")
-    p.add_argument("--sample", type=int, default=0, help="sample index (default 0)")
-    p.add_argument("--scale", default="1/16", help="image scale (default 1/16)")
-    p.add_argument("--spp", type=int, default=4)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sample", type=nonnegative_int, default=0, help="sample index (default 0)")
+    p.add_argument("--scale", type=image_scale, default="1/16", help="image scale (default 1/16)")
+    p.add_argument("--spp", type=positive_int, default=4)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--parallax", action="store_true", help="parallax mapping from the height map")
     p.add_argument("--elevations", default="10,20,30,45,60,75,85",
                    help="view elevations (deg) of the configurations not shot (comma list)")
-    p.add_argument("--shot", type=int, default=4, help="how many of the capture's configurations to add (default 4)")
-    p.add_argument("--truth-dense", type=int, metavar="N",
+    p.add_argument("--shot", type=nonnegative_int, default=4, help="how many of the capture's configurations to add (default 4)")
+    p.add_argument("--truth-dense", type=positive_int, metavar="N",
                    help="the twin's truth on N Fibonacci views x N lights instead of BTF_OR_MODEL")
-    p.add_argument("--ring-deg", type=float, default=1.5, help="--truth-dense: ring around each photo's directions")
-    p.add_argument("--crop", type=int, default=48, help="--truth-dense: centred crop side in texels (default 48)")
+    p.add_argument("--ring-deg", type=positive_float, default=1.5, help="--truth-dense: ring around each photo's directions")
+    p.add_argument("--crop", type=positive_int, default=48, help="--truth-dense: centred crop side in texels (default 48)")
     p.add_argument("--window", help="maps' origin row0,col0 on the BTF grid (models; default 0,0)")
     p.add_argument("--images", action="store_true", help="write truth / reconstruction / difference PNGs")
     p.add_argument("--no-progress", action="store_true")
-
-
-def _scale(text):
-    try:
-        a, _, b = text.partition("/")
-        s = float(a) / float(b) if b else float(a)
-    except ValueError:
-        raise RigTwinError(f"--scale {text!r}: expected a number or a fraction such as 1/16") from None
-    if not 0 < s <= 1:
-        raise RigTwinError(f"--scale {text!r}: must lie within (0, 1]")
-    return s
 
 
 def fibonacci(n):
@@ -75,7 +65,7 @@ def run(args) -> int:
     grid = holder_grid(rig, load_physical(scene.physical))
     if not 0 <= args.sample < len(scene.samples):
         raise RigTwinError(f"--sample {args.sample}: the scene has {len(scene.samples)} samples")
-    scale = _scale(args.scale)
+    scale = args.scale
     try:
         els = [float(x) for x in args.elevations.split(",") if x.strip()]
     except ValueError:
@@ -109,8 +99,8 @@ def run(args) -> int:
             except (ValueError, AssertionError):
                 raise RigTwinError(f"--window {args.window!r}: expected row0,col0") from None
         source = str(args.model)
-    res = RC.closed_loop(scene, rig, model, args.sample, configs, scale, args.spp, args.seed, args.parallax, window, g,
-                         progress=not args.no_progress and sys.stderr.isatty(), keep_images=args.images)
+    res = RC.closed_loop(scene, rig, model, args.sample, configs, scale=scale, spp=args.spp, seed=args.seed,
+                         parallax=args.parallax, window=window, grid=g, progress=not args.no_progress and sys.stderr.isatty(), keep_images=args.images)
     res["source"] = source
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -49,7 +49,7 @@ def _render_seed(seed, kind, key) -> int:
     return int(np.random.SeedSequence([int(seed), _KIND_CODE[kind], int(key), 99]).generate_state(1)[0] & 0x7FFFFFFF)
 
 
-def _context(rig_path, scene_path, scale, iso):
+def cached_context(rig_path, scene_path, scale, iso):
     """Rig, scene and sensor, loaded once per process (dask workers load their own)."""
     key = (str(rig_path), str(scene_path), scale, iso)
     if key not in _CACHE:
@@ -70,7 +70,12 @@ def parse_configs(spec, n_total):
     try:
         if ":" in spec:
             a, b = (int(x) if x else None for x in spec.split(":", 1))
-            return list(range(n_total))[slice(a, b)], None
+            positions = list(range(n_total))[slice(a, b)]
+            if any(x is not None and x > n_total for x in (a, b)):
+                raise RigTwinError(f"--configs {spec}: the plan has only {n_total} configurations")
+            if not positions:
+                raise RigTwinError(f"--configs {spec}: selects no configuration (the plan has {n_total})")
+            return positions, None
         if "," in spec:
             return None, [int(x) for x in spec.split(",") if x.strip()]
         n = int(spec)
@@ -100,7 +105,7 @@ def render_unit(task) -> dict:
     from twin.dng import write_dng
     from twin.render import render_radiance
 
-    rig, scene, sensor = _context(task["rig"], task["scene"], task["scale"], task["iso"])
+    rig, scene, sensor = cached_context(task["rig"], task["scene"], task["scale"], task["iso"])
     unit, shots = task["unit"], task["shots"]
     code, key = unit_key(unit)
     q = np.asarray(task["q"], float)
@@ -236,6 +241,9 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
         cfgs = plan["configurations"]
     except (OSError, json.JSONDecodeError, KeyError) as e:
         raise RigTwinError(f"{plan_dir / 'plan.json'}: not a readable plan ({e})") from None
+    from twin.session import check_plan_joints
+
+    check_plan_joints(plan, plan_dir / "plan.json")
     if (out / SESSION).exists() or (out / JOURNAL).exists():
         raise SessionError(f"{out} already holds a session: choose a new --out")
     if rig_path is None:
@@ -245,7 +253,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
             from twin.rig import DEFAULT_RIG
 
             rig_path = DEFAULT_RIG
-    rig, scene, sensor = _context(rig_path, scene_path, scale, iso)
+    rig, scene, sensor = cached_context(rig_path, scene_path, scale, iso)
     if rig.sha256 != plan.get("rig_sha256"):
         raise RigTwinError(f"{plan_dir / 'plan.json'}: planned for another rig (sha256 {plan.get('rig_sha256', '?')[:12]}, "
                            f"{rig_path} is {rig.sha256[:12]})")
@@ -264,6 +272,10 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
     units = session_units(plan, chosen, calibration)
     cshots = configuration_shots(rig)
     tasks = [dict(base, unit=u, q=q, shots=sh or cshots, staging=str(staging)) for u, q, sh, _ in units]
+    if scheduler:  # before anything is written: an address where nothing answers leaves no session behind
+        from twin.cluster import connect
+
+        client = connect(scheduler)
     out.mkdir(parents=True, exist_ok=True)
     fileio.write_bytes(out / PLAN_COPY, plan_bytes)
     session = new_session_record(plan_dir, plan_bytes, rig, scene.physical)
@@ -276,9 +288,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=1
 
     t0 = time.perf_counter()
     if scheduler:
-        from dask.distributed import Client
-
-        with Client(scheduler, timeout="10s") as client:
+        with client:
             futures = client.map(render_unit, tasks, pure=False)
             results = [f.result() for f in bar(futures, "render (dask)")]
     else:

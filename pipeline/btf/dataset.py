@@ -187,7 +187,8 @@ def crop_texels(shape, size: int):
 # sources
 
 
-def _record_dirs(rec: dict):
+def record_dirs(rec: dict):
+    """(light, view) unit vectors of a manifest record: its light_dir/view_dir or light/view, else its texture name."""
     from pipeline import btf_io
 
     for lk, vk in (("light_dir", "view_dir"), ("light", "view")):
@@ -197,6 +198,17 @@ def _record_dirs(rec: dict):
     p = btf_io.parse_texture_name(rec["name"])
     return (btf_io.direction_from_theta_phi_deg(p["theta_l_deg"], p["phi_l_deg"]),
             btf_io.direction_from_theta_phi_deg(p["theta_v_deg"], p["phi_v_deg"]))
+
+
+def check_window(window, shape, source) -> None:
+    """RigTwinError naming ``--window`` and the texture size when the window (row slice, column
+    slice) reaches past a (rows, cols) texture of ``source`` (refused, not clamped)."""
+    if window is None:
+        return
+    (r, c), (h, w) = window, shape[:2]
+    if (r.stop is not None and r.stop > h) or (c.stop is not None and c.stop > w):
+        raise RigTwinError(f"--window {r.start}:{r.stop},{c.start}:{c.stop}: past the {h}x{w} texels "
+                           f"(rows x columns) of {source}")
 
 
 def load_btf_dir(path, window=None) -> BTFData:
@@ -209,13 +221,14 @@ def load_btf_dir(path, window=None) -> BTFData:
     path = Path(path)
     man = btf_io.read_manifest(path)
     vals, Ls, Vs, ids = [], [], [], []
-    for rec, img in btf_io.iter_textures(path, man, window=window):
-        img = np.asarray(img, np.float32)
+    for rec, img in btf_io.iter_textures(path, man):
+        check_window(window, img.shape, btf_io.texture_path(path, rec))
+        img = np.asarray(img if window is None else img[window], np.float32)
         if img.ndim != 3 or img.shape[2] != 3:
             raise RigTwinError(f"{btf_io.texture_path(path, rec)}: expected an RGB texture, got shape {img.shape}")
         if not np.all(np.isfinite(img)):
             continue
-        lgt, v = _record_dirs(rec)
+        lgt, v = record_dirs(rec)
         vals.append(img.reshape(-1, 3))
         Ls.append(lgt / np.linalg.norm(lgt))
         Vs.append(v / np.linalg.norm(v))
@@ -262,6 +275,7 @@ def load_truth_capture(capture_dir, sample: int = 0, window=None) -> BTFData:
                 raise RigTwinError(f"{f}: no array {key!r}")
             a = z[key]
         if window is not None:
+            check_window(window, a.shape, f)
             a = a[window]
         if "view_dir" in rec and "light_dir" in rec:
             v, lgt = np.asarray(rec["view_dir"], float), np.asarray(rec["light_dir"], float)
