@@ -58,7 +58,7 @@ from twin import fileio
 from twin.collision import RigCollider
 from twin.errors import HardwareError, RigTwinError
 from twin.motion import MoveGenerator
-from twin.plan import plan_arrival
+from twin.arrivals import plan_arrival
 from twin.rig import DEFAULT_RIG, JOINT_NAMES, load_rig
 from twin.capture import unit_record
 from twin.session import PLAN_COPY, stage_shots

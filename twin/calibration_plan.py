@@ -158,7 +158,7 @@ def plan_calibration(rig, collider, gen=None, **kw) -> list:
     first shutter, from the session start) and `end_s`; the list's last entry's `return_s` is the
     move home. RigTwinError names a stage that cannot be reached without collision."""
     from twin.motion import MoveGenerator
-    from twin.plan import plan_arrival
+    from twin.arrivals import plan_arrival
 
     gen = gen or MoveGenerator.for_rig(rig)
     stages = calibration_stages(rig, collider=collider, **kw)

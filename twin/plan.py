@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from twin.arrivals import Arrival, arrival_cache, detour_arrivals, move_sweep, per_arrival_min, plan_arrival  # noqa: F401
+from twin.arrivals import Arrival, arrival_cache, detour_arrivals, move_sweep, per_arrival_min
 from twin.kinematics import config_solutions, directions_from_joints, is_zenith
 from twin.motion import MoveGenerator, limit_ratios_fd, phase_sync_duration, sample_moves
 from twin.ordering import branch_representatives, choose_solutions, cost_matrix, solve_path
