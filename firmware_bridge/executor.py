@@ -108,6 +108,9 @@ def load_plan(plan_dir) -> LoadedPlan:
         raise ExecutorError(f"{path}: the plan has no configurations")
     if len(set(ids)) != len(ids):
         raise ExecutorError(f"{path}: configuration ids repeat")
+    from twin.session import check_plan_joints
+
+    check_plan_joints(plan, path)  # every planned joint finite, before the rig moves
     details = json.loads((d / "plan_details.json").read_text()) if (d / "plan_details.json").exists() else {}
     return LoadedPlan(d, hashlib.sha256(raw).hexdigest(), plan, details, ids, targets)
 

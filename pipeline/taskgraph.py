@@ -55,7 +55,12 @@ class TaskExecutor:
                 self.cluster = LocalCluster(n_workers=self.workers or os.cpu_count() or 1, threads_per_worker=1,
                                             processes=True, dashboard_address=None, scheduler_kwargs={"dashboard": False},
                                             silence_logs=logging.ERROR, env=dict(SINGLE_THREADED))
-            self.client = Client(self.scheduler or self.cluster)
+            if self.scheduler is None:
+                self.client = Client(self.cluster)
+            else:  # one line naming the address when nothing answers there (not dask's 30 s traceback)
+                from twin.cluster import connect
+
+                self.client = connect(self.scheduler)
         return self.client
 
     def map(self, fn, tasks, desc):

@@ -52,23 +52,6 @@ def add_parser(sub, name):
     p.add_argument("--no-progress", action="store_true", help="no progress display")
 
 
-def _check_plan(plan_dir):
-    """Every planned joint value finite (twin.session.check_plan_joints), before the rig moves;
-    a missing or unreadable plan.json is left to the executor, which names what is wrong."""
-    import json
-    from pathlib import Path
-
-    from twin.session import check_plan_joints
-
-    path = Path(plan_dir) / "plan.json"
-    try:
-        plan = json.loads(path.read_bytes())
-    except (OSError, ValueError):
-        return
-    if isinstance(plan, dict):
-        check_plan_joints(plan, path)
-
-
 def run(args) -> int:
     from firmware_bridge.executor import RunInterrupted, execute
 
@@ -81,7 +64,6 @@ def run(args) -> int:
     if args.yes and args.operator_script:
         raise RigTwinError("--yes and --operator-script: choose one")
     operator = "yes" if args.yes else "script" if args.operator_script else "prompt"
-    _check_plan(args.plan_dir)
     try:
         out = execute(args.plan_dir, args.out, backend=args.backend, camera=args.camera, port=args.port,
                       command=args.camera_command, command_timeout_s=args.command_timeout_s, resume=args.resume,

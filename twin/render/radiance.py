@@ -73,8 +73,8 @@ def subject_polygons(scene: Scene, rig, subject: str, target_view: int = 0) -> l
     return [(np.column_stack([sq, np.ones(len(sq))]) @ Twb.T)[:, :3]]
 
 
-def render_radiance(scene: Scene, rig, q=None, lighting: str = "led", scale: float = 0.125, spp: int = 16,
-                    seed: int = 0, variant: str | None = None, region: bool = True, *, subject: str = "samples",
+def render_radiance(scene: Scene, rig, q=None, *, lighting: str = "led", scale: float = 0.125, spp: int = 16,
+                    seed: int = 0, variant: str | None = None, region: bool = True, subject: str = "samples",
                     target_view: int = 0, spectral: bool = False, lens: bool = True,
                     materials: dict | None = None) -> np.ndarray:
     """Radiance image (H, W, 3) float32, linear Rec.709 RGB, W m^-2 sr^-1 per channel (module doc).
@@ -128,7 +128,7 @@ def render_radiance(scene: Scene, rig, q=None, lighting: str = "led", scale: flo
     return np.where(out_mask[..., None], img, 0.0).astype(np.float32)
 
 
-def render_dict(scene_dict: dict, cam, C, R, mask=None, spp: int = 16, seed: int = 0,
+def render_dict(scene_dict: dict, cam, C, R, mask=None, *, spp: int = 16, seed: int = 0,
                 variant: str | None = None, spectral: bool = False) -> np.ndarray:
     """Render any Mitsuba scene dict (twin conventions: world frame, metres) through the rig
     camera ``cam`` at pose (C, R) (twin.optics), only where ``mask`` (H, W) is set; no lens
