@@ -101,9 +101,9 @@ def heldout_materials(crop=24, n_views=None):
     """The default scene's samples at the thesis pattern (``n_views`` Fibonacci views and as
     many lights; None: the thesis's 40, 1510 configurations on the default rig)."""
     from pipeline.btf import dataset as D
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
-    from twin.scene import load_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
+    from twin.simulator.scene import load_scene
     from pipeline.btf.truth import crop_window
 
     rig = load_rig(DEFAULT_RIG)
@@ -114,11 +114,11 @@ def heldout_materials(crop=24, n_views=None):
 
 def parse_patterns(text):
     """'thesis,grid:grid_n=7,fibonacci:n_views=32:light_azimuth_offset_deg=30' -> [(name,
-    options)], the options' numbers as int or float; a name or option twin.sampling's pattern
+    options)], the options' numbers as int or float; a name or option twin.planner.sampling's pattern
     does not take is an error naming it (the pattern builders ignore unknown options)."""
     import inspect
 
-    from twin.sampling import PATTERNS
+    from twin.planner.sampling import PATTERNS
 
     out = []
     for item in filter(None, (t.strip() for t in text.split(","))):
@@ -152,8 +152,8 @@ def training_materials(n_per_kind=12, crop=24, seed=0, patterns=None):
     from pipeline.btf import dataset as D
     from pipeline.btf.study import _material_scene, material_variants
     from pipeline.btf.truth import crop_window
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
 
     rig = load_rig(DEFAULT_RIG)
     base = yaml.safe_load(SCENE.read_text())
@@ -182,8 +182,8 @@ def criterion2(*, n_per_kind=12, crop=24, steps=12000, unified_loss="l2", neural
     from pipeline.btf import unified as U
     from pipeline.btf.fit import error_by_view
     from pipeline.btf.study import material_variants
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
 
     t0 = time.perf_counter()
     cfg = U.UnifiedConfig(steps=steps, loss=unified_loss, materials_per_step=materials_per_step,
@@ -301,9 +301,9 @@ def pattern_transfer(net, crop=24, patterns=None):
     from pipeline.btf import dataset as D
     from pipeline.btf import interpolate as I
     from pipeline.btf.unified import transfer_rms
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
-    from twin.scene import load_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
+    from twin.simulator.scene import load_scene
     from pipeline.btf.truth import crop_window
 
     rig, scene = load_rig(DEFAULT_RIG), load_scene(SCENE)

@@ -1,6 +1,6 @@
 """The ``btf`` material's cost, side by side in one run:
 
-1. queries per second of the three models inside a Dr.Jit kernel (twin.btf_bsdf.btf_value on
+1. queries per second of the three models inside a Dr.Jit kernel (twin.simulator.btf_bsdf.btf_value on
    random texels and (light, view) pairs, one launch, warm kernel) against the numpy decoder of
    benchmarks/decode_bench.py (pipeline.btf.export.decode) on the same queries;
 2. time per closed-loop photo (render_radiance of the default scene, LED, the sample's region)
@@ -43,11 +43,11 @@ def main(argv=None):
     from pipeline.btf.export import decoder_arrays
     from pipeline.btf.render_model import AngularTables, RenderModel
     from pipeline.render_check import material_placement
-    from twin import btf_bsdf as B
-    from twin import render as R
-    from twin.rig import load_rig
-    from twin.sampling import make_pattern
-    from twin.scene import load_scene
+    from twin.simulator import btf_bsdf as B
+    from twin.simulator import render as R
+    from twin.planner.rig import load_rig
+    from twin.planner.sampling import make_pattern
+    from twin.simulator.scene import load_scene
 
     rng = np.random.default_rng(a.seed)
     rig, scene = load_rig(), load_scene()
@@ -108,7 +108,7 @@ def main(argv=None):
     s = scene.samples[0]
     from pipeline.grid import holder_grid
 
-    from twin.physical import load_physical
+    from twin.planner.physical import load_physical
 
     g = holder_grid(rig, load_physical(scene.physical)).to_dict()
     sw = holder_grid(rig, load_physical(scene.physical)).windows[0]

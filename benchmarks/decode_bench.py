@@ -33,8 +33,8 @@ def main(argv=None):
     from pipeline.btf.dataset import pattern_configurations
     from pipeline.btf.export import decode, decoder_arrays
     from pipeline.btf.neural import make_decoder
-    from twin.rig import load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.rig import load_rig
+    from twin.planner.sampling import make_pattern
 
     torch.set_num_threads(a.threads)
     rng = np.random.default_rng(a.seed)

@@ -8,14 +8,14 @@ Prints one JSON line: pp_err_px (full-resolution pixels), focal_rel, rms, views 
 import sys, math, json, time
 from dataclasses import replace
 import numpy as np
-from twin.scene import load_scene
-from twin.rig import load_rig
-from twin.render import render_radiance, camera_truth
-from twin.sensor import SensorModel
-from twin import calibration_plan as CP
+from twin.simulator.scene import load_scene
+from twin.planner.rig import load_rig
+from twin.simulator.render import render_radiance, camera_truth
+from twin.simulator.sensor import SensorModel
+from twin.planner import calibration_plan as CP
 from pipeline.raw import demosaic
 from pipeline.intrinsics import calibrate_intrinsics
-from twin.physical import load_physical
+from twin.planner.physical import load_physical
 
 scale = 0.25
 rig = load_rig(); phys = load_physical()

@@ -44,9 +44,9 @@ def make_stack(out_dir, scale: float = 1.0, n_shots: int = 10, iso: float = 100.
                band_rows: int = 512) -> list:
     """Write an n-shot bracket (1/250 s ... 15 s, geometric) of the radiance ramp as DNGs; returns
     the paths. Each shot is drawn in bands of rows (memory: one shot plus one band)."""
-    from twin.dng import write_dng
-    from twin.rig import load_rig
-    from twin.sensor import SensorModel
+    from twin.simulator.dng import write_dng
+    from twin.planner.rig import load_rig
+    from twin.simulator.sensor import SensorModel
 
     rig = load_rig()
     sensor = SensorModel.from_rig(rig, iso=iso, scale=scale)
@@ -94,8 +94,8 @@ def bench_hdr(scale: float = 1.0, n_shots: int = 10, repeats: int = 2, method: s
     docstring). Returns seconds (wall and CPU, best of ``repeats``), ratios, frame size and the
     merge's clipped/black pixel counts."""
     from pipeline.hdr import merge_stack, noise_from_datasheet
-    from twin.physical import load_physical
-    from twin.rig import load_rig
+    from twin.planner.physical import load_physical
+    from twin.planner.rig import load_rig
 
     tmp = Path(tempfile.mkdtemp(prefix="pipeline_bench_", dir=workdir))
     try:
@@ -126,11 +126,11 @@ def print_hdr(r: dict):
 
 
 def _small_capture(root: Path) -> Path:
-    from twin.capture import simulate
-    from twin.plan import make_plan
-    from twin.plan_report import write_plan
-    from twin.rig import load_rig
-    from twin.sampling import make_pattern
+    from twin.simulator.capture import simulate
+    from twin.planner.plan import make_plan
+    from twin.planner.plan_report import write_plan
+    from twin.planner.rig import load_rig
+    from twin.planner.sampling import make_pattern
 
     from rigtwin.cmd_plan import calibration_overrides
 
@@ -141,7 +141,7 @@ def _small_capture(root: Path) -> Path:
 
 
 def _default_scene():
-    from twin.scene import DEFAULT_SCENE
+    from twin.simulator.scene import DEFAULT_SCENE
 
     return DEFAULT_SCENE
 

@@ -7,7 +7,7 @@ the stages side by side with their ratio, the totals, and the plans' figures (co
 motion time, collisions, min clearance). Single-threaded
 BLAS. Timings on a shared machine are noisy: compare the ratios of one run.
 Columns: the baseline; this planner with no worker process ("serial") and with the default
-workers ("this", twin.sweep_pool: the cores less one); with ``--replan`` the next run reading
+workers ("this", twin.planner.sweep_pool: the cores less one); with ``--replan`` the next run reading
 the disk cache the cold run wrote ("replan, disk", as a new ``rigtwin plan`` process would) and
 a third plan in the same process ("replan, memory").
 Run: .venv/bin/python benchmarks/plan_bench.py [--pattern thesis] [--tsp elkai|2opt]
@@ -43,9 +43,9 @@ def _figures(res, total_s) -> dict:
 def run_plan(pattern, tsp, replan=False):
     """One plan in this process with the planner's defaults: {"first": figures} (JSON-able); the
     baseline revision's planner is run through this function too."""
-    from twin.plan import make_plan
-    from twin.rig import load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.plan import make_plan
+    from twin.planner.rig import load_rig
+    from twin.planner.sampling import make_pattern
 
     t0 = time.perf_counter()
     res = make_plan(load_rig(), make_pattern(pattern), tsp_method=tsp, progress=False)
@@ -56,10 +56,10 @@ def run_variants(pattern, tsp, replan=False):
     """This checkout's planner: cold with no worker process ("serial"), cold with the default
     workers ("this"), and with --replan the next run reading the disk cache the cold run wrote
     ("replan, disk": a new process's view) and a plan in the same process ("replan, memory")."""
-    from twin.arrivals import forget_arrivals
-    from twin.plan import make_plan
-    from twin.rig import load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.arrivals import forget_arrivals
+    from twin.planner.plan import make_plan
+    from twin.planner.rig import load_rig
+    from twin.planner.sampling import make_pattern
 
     rig, pat = load_rig(), make_pattern(pattern)
     out = {}

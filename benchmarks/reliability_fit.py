@@ -1,11 +1,11 @@
-"""The constants of twin.reliability measured from evaluations, and its prediction checked.
+"""The constants of twin.planner.reliability measured from evaluations, and its prediction checked.
 
 For each EVAL_JSON (``rigtwin evaluate --json``) of a session of SCENE: per sample the relief
 (RMS of the truth's heights over the extract), the measured height error, and per configuration
 the registration against height_error / tan(view elevation). Prints the fitted
 HEIGHT_ERROR_FRACTION (height error over relief, samples whose relief exceeds the floor) and
 REGISTRATION_GAIN (least squares through the origin of registration on height_err / tan e, views
-below 60 deg), then, with the constants twin.reliability holds now, each sample's predicted
+below 60 deg), then, with the constants twin.planner.reliability holds now, each sample's predicted
 reliable_min_elevation_deg against the measured one.
 
 Run: .venv/bin/python benchmarks/reliability_fit.py EVAL_JSON [EVAL_JSON ...] [--scene S]
@@ -21,10 +21,10 @@ import numpy as np
 
 def main(argv=None):
     from pipeline.evaluate import reliable_min_elevation
-    from twin.physical import DEFAULT_PHYSICAL, load_physical
-    from twin.reliability import predicted_reliable_min_elevation_deg, relief_from_scene
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.scene import DEFAULT_SCENE, load_scene
+    from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
+    from twin.planner.reliability import predicted_reliable_min_elevation_deg, relief_from_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.simulator.scene import DEFAULT_SCENE, load_scene
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("evals", nargs="+")

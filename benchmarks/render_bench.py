@@ -18,9 +18,9 @@ from fractions import Fraction
 import numpy as np
 
 from render_region import benchmark_region  # benchmarks/render_region.py (this script's folder)
-from twin.render import choose_variant, frame_target_truth, render_radiance
-from twin.rig import load_rig
-from twin.scene import load_scene
+from twin.simulator.render import choose_variant, frame_target_truth, render_radiance
+from twin.planner.rig import load_rig
+from twin.simulator.scene import load_scene
 
 
 def q_for(rig, az_deg, el_deg):

@@ -1,5 +1,5 @@
 """Region-render benchmark: seconds of region against full-frame renders of the default scene
-(twin.render.render_radiance, same seed), for the top view and views from the thesis's
+(twin.simulator.render.render_radiance, same seed), for the top view and views from the thesis's
 Fibonacci set (docs/rendering.md, "Measured cost").
 Run: .venv/bin/python benchmarks/render_region.py [--views 8] [--repeats 3] [--shape holder]
 """
@@ -10,11 +10,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from twin.kinematics import angles_from_direction
-from twin.render import choose_variant, render_radiance
-from twin.rig import load_rig
-from twin.sampling import fibonacci_hemisphere
-from twin.scene import Scene, load_scene
+from twin.planner.kinematics import angles_from_direction
+from twin.simulator.render import choose_variant, render_radiance
+from twin.planner.rig import load_rig
+from twin.planner.sampling import fibonacci_hemisphere
+from twin.simulator.scene import Scene, load_scene
 
 
 def benchmark_region(scene: Scene, rig, qs, scale: float = 0.125, spp: int = 16, repeats: int = 2,

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from twin.errors import HardwareError, RigTwinError
-from twin.rig import JOINT_NAMES
+from twin.planner.rig import JOINT_NAMES
 
 ARRIVAL_TOL_TICKS = 2.0  # motor ticks; arrival = |present - target| within this on every joint (the
 #   emulator lands on the goal tick; a real X540 holds within about a tick of it)
@@ -73,7 +73,7 @@ class SimBackend:
     def __init__(self, rig, collider, port=None, time_scale=1.0):
         import mujoco
 
-        from twin.mjcf import load_model
+        from twin.planner.mjcf import load_model
 
         if port:
             raise ExecutorError("--port is for --backend dynamixel; the sim backend has no port")

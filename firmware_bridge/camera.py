@@ -11,8 +11,8 @@ clock (`time_scale` virtual seconds per real second).
 
 Cameras (`shoot_one(unit, k, shot, t_start, idle) -> (path or None, t_end)`):
 - `none`: dry run; waits each shot's exposure and overhead, writes nothing.
-- `twin`: the digital twin's renderer and sensor model (twin.capture.render_unit), DNG; it also
-  writes the session's truth/ (twin.capture.TruthWriter).
+- `twin`: the digital twin's renderer and sensor model (twin.simulator.capture.render_unit), DNG; it also
+  writes the session's truth/ (twin.simulator.capture.TruthWriter).
 - `command`: a user command per shot, e.g. `gphoto2 --set-config shutterspeed={shutter}
   --set-config iso={iso} --capture-image-and-download --filename {out}/{unit}_{shot}.%C`;
   placeholders {config_id} {unit} {shot} {kind} {exposure_s} {shutter} {iso} {out}; {out} is a
@@ -120,16 +120,16 @@ class DryRunCamera:
 
 
 class TwinCamera:
-    """`twin`: the digital twin's photos (twin.capture.render_unit: Mitsuba radiance + the 5DS R
+    """`twin`: the digital twin's photos (twin.simulator.capture.render_unit: Mitsuba radiance + the 5DS R
     sensor model) of the scene, a unit's shots rendered at its first shot; the truth beside
     them. A shot takes its exposure and overhead (virtual s); the rendering and the truth are
     taken out of the executor's clock (Clock.exclude; `compute_s` sums them, real s), so the
     session's times are the rig's, comparable with the plan's timeline."""
 
     def __init__(self, rig, out, clock, twin=None, iso=100.0, **_):
-        from twin.capture import TruthWriter, cached_context, task_base
-        from twin.render import choose_variant
-        from twin.scene import DEFAULT_SCENE
+        from twin.simulator.capture import TruthWriter, cached_context, task_base
+        from twin.simulator.render import choose_variant
+        from twin.simulator.scene import DEFAULT_SCENE
 
         o = dict(twin or {})
         scene_path = o.get("scene") or DEFAULT_SCENE
@@ -145,7 +145,7 @@ class TwinCamera:
         self._files = {}
 
     def shoot_one(self, unit, k, shot, t_start, idle, q=None, shots=None, config=None, **_):
-        from twin.capture import render_unit
+        from twin.simulator.capture import render_unit
 
         idle(t_start)
         key = unit_name(unit)

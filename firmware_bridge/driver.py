@@ -88,7 +88,7 @@ class BusState:
 class DynamixelBus:
     """The rig's servo bus.
 
-    rig: a loaded Rig (twin.rig.load_rig); port: serial device, default rig.bus.port.
+    rig: a loaded Rig (twin.planner.rig.load_rig); port: serial device, default rig.bus.port.
     retries: extra attempts after a timeout or corrupt status packet (then safe stop).
     retry_wait_s: pause before a retry, then the input buffer is flushed, so that a late reply
       to the failed attempt is not taken for the answer to the next one.

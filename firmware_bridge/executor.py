@@ -3,7 +3,7 @@
     execute(plan_dir, session_dir, backend="sim" | "dynamixel", camera="none" | "twin" | "command", ...)
 
 The executor re-plans every arrival from the joints in plan.json with the planner's own code
-(twin.plan.plan_arrival with a RigCollider and a MoveGenerator, from the rig's home pose), so the
+(twin.planner.plan.plan_arrival with a RigCollider and a MoveGenerator, from the rig's home pose), so the
 moves and detours are the plan's; it checks that they take the plan's motion time. Then, per
 configuration in visiting order: stream the Ruckig setpoints of each segment at the bus cycle
 (`rig.bus.cycle_s`), wait for arrival (every joint within `ARRIVAL_TOL_TICKS` of the target and
@@ -14,11 +14,11 @@ Time is virtual: `time_scale` virtual seconds per real second (1: real time; an 
 must run at the same scale, `Emulator(time_scale=...)`). Waits are scheduled on deadlines (a
 move starts when the previous configuration's last shutter closes, the shots when the settle
 and the download are over), so what the executor adds to the plan's timeline
-(twin.timeline.build_timeline) is the servos' arrival lag and host stalls longer than a few bus
+(twin.planner.timeline.build_timeline) is the servos' arrival lag and host stalls longer than a few bus
 cycles (a move is stretched rather than its setpoints made to jump); overshooting sleeps do not add up.
 
 Motion backends (firmware_bridge.backends, with the clock and the errors), by name in `BACKENDS`:
-- `sim`: the MuJoCo model (twin.mjcf.load_model) is set to every streamed setpoint
+- `sim`: the MuJoCo model (twin.planner.mjcf.load_model) is set to every streamed setpoint
   (mj_kinematics) and checked for contacts (RigCollider.collides: a pair of geoms closer than
   the safety margin); a collision stops the run with the geoms named. It arrives exactly.
 - `dynamixel`: `DynamixelBus` on a real or emulated port: write_goals each cycle, read_state
@@ -55,14 +55,14 @@ from firmware_bridge.backends import (  # noqa: F401 - re-exported: the executor
     ExecutorError, RunFault, RunInterrupted, SimBackend)
 from firmware_bridge.camera import make_camera, make_light, make_operator
 from twin import fileio
-from twin.collision import RigCollider
+from twin.planner.collision import RigCollider
 from twin.errors import HardwareError, RigTwinError
-from twin.motion import MoveGenerator
-from twin.arrivals import plan_arrival
-from twin.rig import DEFAULT_RIG, JOINT_NAMES, load_rig
-from twin.capture import unit_record
+from twin.planner.motion import MoveGenerator
+from twin.planner.arrivals import plan_arrival
+from twin.planner.rig import DEFAULT_RIG, JOINT_NAMES, load_rig
+from twin.simulator.capture import unit_record
 from twin.session import PLAN_COPY, stage_shots
-from twin.timeline import build_timeline
+from twin.planner.timeline import build_timeline
 
 ARRIVAL_TIMEOUT_S = 5.0  # virtual s after a move's end: not arrived by then -> the run stops ...
 ARRIVAL_TIMEOUT_REAL_S = 1.0  # ... and not before this many real s (host hiccups last real time)
@@ -184,7 +184,7 @@ class Executor:
         if (self.sdir / jn.SESSION).exists() or self.journal.path.exists():
             raise ExecutorError(f"{self.sdir} already holds a session: pass --resume to continue it, "
                                 "or choose a new --out")
-        from twin.capture import new_session_record
+        from twin.simulator.capture import new_session_record
 
         return new_session_record(lp.dir, (lp.dir / "plan.json").read_bytes(), self.rig, None)
 
@@ -473,7 +473,7 @@ class Executor:
         entries, time the last shutter closed). Shots follow each other as the plan's timeline
         has them: exposure plus max(overhead, download) apart, the last download overlapping
         what follows."""
-        from twin.capture import shot_sidecar
+        from twin.simulator.capture import shot_sidecar
         from twin.session import place_shot, shot_stem
 
         rig, cam = self.rig, self.rig.camera

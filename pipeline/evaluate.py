@@ -15,7 +15,7 @@ them; ``EVAL_KEYS``):
   model against their true colours (the affine model of the thesis; the other methods under
   ``colour_methods``).
 - ``reflectance_rel_rms``: RMS(est - true) / RMS(true) of the rectified reflectance against the
-  true reflectance (f cos theta_l, ``twin.render.true_reflectance``) over the samples' texels at
+  true reflectance (f cos theta_l, ``twin.simulator.render.true_reflectance``) over the samples' texels at
   every processed configuration, box-filtered over ``REFLECTANCE_BLOCK`` texels (the lens and
   the rendered pixel resolve about that; ``reflectance_rel_rms_texel`` is the unfiltered
   figure), on the texels that the true camera sees and the true light reaches over the true
@@ -52,7 +52,7 @@ import numpy as np
 
 from twin import fileio
 from twin.errors import RigTwinError
-from twin.kinematics import camera_centre
+from twin.planner.kinematics import camera_centre
 
 EVAL_KEYS = ("focal_rel_err", "principal_point_err_px", "reproj_rms_px", "pose_rot_err_deg", "pose_trans_err_mm",
              "frame_detect_failures", "colour_deltaE2000_mean", "colour_deltaE2000_max", "reflectance_rel_rms",
@@ -137,7 +137,7 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
     if not truth.is_dir():
         raise RigTwinError(f"{capture_dir}: no truth/ folder (evaluate needs a twin capture)")
     man = read_manifest(btf)
-    from twin.capture import truth_records
+    from twin.simulator.capture import truth_records
     from twin.session import session_sha256
 
     want = man.get("session", {}).get("sha256")

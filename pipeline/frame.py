@@ -32,7 +32,7 @@ camera above the frame; then ITERATIVE and ``solvePnPRefineLM``). With
 pose, each target's outline is projected with distortion, the offset of its area centroid from
 the projected centre subtracted from the measurement, and the pose solved again.
 
-Units: metres, radians; pixels of the image at hand. Targets' world order: twin.scene.frame_targets
+Units: metres, radians; pixels of the image at hand. Targets' world order: twin.simulator.scene.frame_targets
 (side by side counter-clockwise from +x, 3 per side along the counter-clockwise direction).
 """
 from __future__ import annotations
@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.errors import RigTwinError
-from twin.kinematics import camera_centre
+from twin.planner.kinematics import camera_centre
 
 # ---------------------------------------------------------------------------------------------
 # candidate thresholds (_candidates); A, B are the targets' nominal projected semi-axes f a / D, f b / D
@@ -79,7 +79,7 @@ class FrameTargets:
 
     @classmethod
     def from_physical(cls, physical) -> "FrameTargets":
-        """From the rig's physical description (twin.physical.FrameTargets)."""
+        """From the rig's physical description (twin.planner.physical.FrameTargets)."""
         X = physical.frame.points()
         ang = (np.arange(len(X)) // 3) * (math.pi / 2) + math.pi / 2
         along = np.column_stack([np.cos(ang), np.sin(ang), np.zeros(len(X))])
@@ -88,7 +88,7 @@ class FrameTargets:
     @classmethod
     def from_scene(cls, scene) -> "FrameTargets":
         """From a twin scene (tests, the twin's studies): its physical description's targets."""
-        from twin.physical import load_physical
+        from twin.planner.physical import load_physical
 
         return cls.from_physical(load_physical(scene.physical))
 
@@ -141,7 +141,7 @@ def project_points(points, K, dist, rvec, tvec) -> np.ndarray:
 
 def _undistort(uv, K, dist) -> np.ndarray:
     """Undistorted pixel coordinates (K, no distortion) of distorted ones (n, 2): the exact
-    inverse of the Brown-Conrady model (twin.optics.undistort_normalized, Newton)."""
+    inverse of the Brown-Conrady model (twin.simulator.optics.undistort_normalized, Newton)."""
     from twin.lens import undistort_normalized
 
     uv = np.asarray(uv, float).reshape(-1, 2)
@@ -182,7 +182,7 @@ def expected_ellipses(targets: FrameTargets, K, dist, rvec, tvec) -> tuple:
 def nominal_pose(rig, q) -> tuple:
     """(rvec, tvec) of the camera for commanded joints q from the rig's nominal model (no
     mechanical error): the prior for the frame detection."""
-    from twin.kinematics import instrument_pose, rvec_tvec
+    from twin.planner.kinematics import instrument_pose, rvec_tvec
 
     return rvec_tvec(*instrument_pose(rig, np.asarray(q, float), "camera"))
 

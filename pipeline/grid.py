@@ -57,7 +57,7 @@ def holder_grid(rig, physical, decimate: int = 1) -> TexelGrid:
     plus one ring, so that upsampling a coarse map to the full grid reads no texel outside it."""
     import math
 
-    from twin.physical import extract_offset
+    from twin.planner.physical import extract_offset
 
     A = rig.geometry.holder.aperture
     d0 = physical.texel_spacing

@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from twin.errors import RigTwinError
-from twin.kinematics import camera_centre
+from twin.planner.kinematics import camera_centre
 
 from .grid import TexelGrid
 
@@ -191,7 +191,7 @@ def _select_views(cameras, min_elevation, max_views, max_elevation=math.pi / 2):
             idx.append(i)
     if max_views is None or len(idx) <= max_views:
         return idx
-    from twin.sampling import farthest_point_order
+    from twin.planner.sampling import farthest_point_order
 
     dirs = np.array(dirs)
     return [idx[i] for i in sorted(farthest_point_order(dirs, max_views, int(np.argmax(dirs[:, 2]))))]

@@ -12,7 +12,7 @@ pixels of that scale (docs/pipeline.md). Steps:
    the twin's 1/8-scale views they lie within 0.025 px RMS of the projected centres; a
    darkness-weighted centroid in the linear image was tried and was 3x noisier (window noise,
    board edges in the background annulus), so it is not used.
-3. ``cv2.calibrateCamera`` with the object points of ``twin.scene.TargetSpec`` (point (j, i) at
+3. ``cv2.calibrateCamera`` with the object points of ``twin.simulator.scene.TargetSpec`` (point (j, i) at
    ((2 j + i % 2) s, i s, 0), OpenCV's asymmetric-grid order: ``pattern`` = (points per row,
    rows)).
 4. Optional ellipse-centre bias correction (``correct_ellipse_bias``): under perspective the
@@ -52,7 +52,7 @@ def _flags(model: str) -> int:
 def object_points(pattern=(4, 11), spacing_m: float = 0.012) -> np.ndarray:
     """(n, 3) circle centres on the board (m) in findCirclesGrid's order for an asymmetric grid:
     row i, column j at ((2 j + i % 2) s, i s, 0), rows outer. The same layout as
-    ``twin.scene.TargetSpec.object_points`` (which is centred on the board; a shift of the board
+    ``twin.simulator.scene.TargetSpec.object_points`` (which is centred on the board; a shift of the board
     origin changes only the extrinsics)."""
     cols, rows = pattern
     return np.array([((2 * j + i % 2) * spacing_m, i * spacing_m, 0.0) for i in range(rows) for j in range(cols)],

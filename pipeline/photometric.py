@@ -202,7 +202,7 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
     V = [np.asarray(r["view_dir"], float) for r in recs]
     sel = select_observations(L, V, opts) if recs else np.zeros(0, int)
     if sel.size > max_observations:
-        from twin.sampling import farthest_point_order
+        from twin.planner.sampling import farthest_point_order
 
         sel = np.sort(sel[np.asarray(farthest_point_order(np.array([L[k] for k in sel]), max_observations, 0))])
     out = np.array(height, np.float32, copy=True)

@@ -34,7 +34,7 @@ from pipeline.taskgraph import TaskExecutor, limit_threads
 from twin.errors import RigTwinError
 
 VERSION = "0.1.0"
-TARGET_MAX_TILT_DEG = 60.0  # the planned handheld views tilt up to 50 deg (twin.calibration_plan), plus the hand
+TARGET_MAX_TILT_DEG = 60.0  # the planned handheld views tilt up to 50 deg (twin.planner.calibration_plan), plus the hand
 
 
 class ProcessError(RigTwinError):
@@ -50,8 +50,8 @@ def _ctx(rig_path, physical_path):
     key = (str(rig_path), str(physical_path))
     if key not in _CTX:
         from pipeline.grid import holder_grid
-        from twin.physical import load_physical
-        from twin.rig import load_rig
+        from twin.planner.physical import load_physical
+        from twin.planner.rig import load_rig
 
         rig, phys = load_rig(rig_path), load_physical(physical_path)
         _CTX[key] = (rig, phys, holder_grid(rig, phys))
@@ -158,7 +158,7 @@ def configuration_task(t: dict) -> dict:
     from pipeline.radiometry import Radiometry
     from pipeline.raw import demosaic, read_raw
     from pipeline.rectify import rectify
-    from twin.kinematics import direction_from_arm_joints
+    from twin.planner.kinematics import direction_from_arm_joints
 
     limit_threads()
     timings = {}

@@ -387,8 +387,8 @@ def patch_means(rgb_image, locations, min_pixels: int = 4, max_missing: float = 
 def cos_incidence_from_joints(joints) -> float:
     """cos of the primary light's incidence at the holder centre for commanded joints q
     (camera_rail, camera_incl, light_rail, light_incl): the light direction's z component
-    (twin.kinematics.direction_from_arm_joints; 87 deg elevation: cos 3 deg)."""
-    from twin.kinematics import direction_from_arm_joints
+    (twin.planner.kinematics.direction_from_arm_joints; 87 deg elevation: cos 3 deg)."""
+    from twin.planner.kinematics import direction_from_arm_joints
 
     q = np.asarray(joints, float)
     if q.shape != (4,):

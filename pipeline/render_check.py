@@ -2,7 +2,7 @@
 pipeline/evaluate.py does; the processing stages never import it).
 
 The twin renders the rig's photo of the reconstructed sample (the ``btf`` material of a BTF_DIR,
-a PCA or a neural model on a flat square over the sample's slot, twin/btf_bsdf.py; same camera,
+a PCA or a neural model on a flat square over the sample's slot, twin/simulator/btf_bsdf.py; same camera,
 LED and scale) and the photo of the true sample (its SVBRDF on the heightfield mesh), at the
 configurations the protocol shot and at others, and compares them over the sample's pixels:
 
@@ -65,7 +65,7 @@ def material_placement(rig, scene, sample, grid: dict, window=None):
     """(uv_scale, uv_offset) of the btf material on the sample's slot square (a Mitsuba
     rectangle: u along +x, v along +y over the slot) for maps on the texel ``grid``
     (pipeline.grid.TexelGrid dict) starting at ``window`` (row0, col0) of it."""
-    from twin.scene import slot_placement
+    from twin.simulator.scene import slot_placement
 
     (cx, cy), side = slot_placement(rig, sample.slot)
     s = float(grid["spacing_m"])
@@ -77,7 +77,7 @@ def material_placement(rig, scene, sample, grid: dict, window=None):
 
 def covered_box(rig, scene, sample, grid: dict, shape, window=None):
     """(x0, x1, y0, y1) metres: the part of the sample's extracted square the maps cover."""
-    from twin.scene import extract_square
+    from twin.simulator.scene import extract_square
 
     (cx, cy), side = extract_square(rig, scene, sample)
     s = float(grid["spacing_m"])
@@ -92,7 +92,7 @@ def covered_box(rig, scene, sample, grid: dict, shape, window=None):
 
 def sample_mask(scene, rig, q, scale, box, erode_px: int = 1):
     """Pixels that see the rectangle ``box`` (x0, x1, y0, y1) of the plane of height 0."""
-    from twin.optics import camera_model, camera_pose, region_mask
+    from twin.simulator.optics import camera_model, camera_pose, region_mask
 
     cam = camera_model(rig, scene, scale)
     C, R = camera_pose(rig, scene, q)
@@ -114,7 +114,7 @@ def sample_mask(scene, rig, q, scale, box, erode_px: int = 1):
 def unshot_joints(rig, elevations_deg, light_offset_deg=(180.0, 45.0)):
     """Joint vectors for views at the given elevations (azimuth 0) with the light at azimuth
     offset / elevation ``light_offset_deg``: configurations a protocol need not have shot."""
-    from twin.kinematics import config_solutions, direction_from_angles
+    from twin.planner.kinematics import config_solutions, direction_from_angles
 
     out = []
     for el in elevations_deg:
@@ -133,9 +133,9 @@ def closed_loop(scene, rig, model, sample_index: int, configurations, *, scale: 
     """Render truth and reconstruction of sample ``sample_index`` at ``configurations`` (list of
     (label, joint vector q)), compare. ``model``: a pipeline.btf.render_model.RenderModel;
     ``grid`` its texel grid (default model.grid), ``window`` (row0, col0) of its maps on it."""
-    from twin import btf_bsdf as B
-    from twin.kinematics import directions_from_joints
-    from twin.render import render_radiance
+    from twin.simulator import btf_bsdf as B
+    from twin.planner.kinematics import directions_from_joints
+    from twin.simulator.render import render_radiance
 
     grid = grid or model.grid
     if grid is None:
@@ -192,7 +192,7 @@ def truth_model(scene, rig, sample_index: int, light, view, crop: int = 48):
     heightfield, and its placement: (model, grid dict, (row0, col0))."""
     from pipeline.btf.render_model import model_from_arrays
     from pipeline.btf.truth import truth_abrdf
-    from twin.scene import slot_placement
+    from twin.simulator.scene import slot_placement
 
     s = scene.samples[sample_index]
     n = s.resolution
@@ -258,8 +258,8 @@ class LocalDenseTruth:
         _, self.grid, self.window = truth_model(scene, rig, sample_index, self.g[:1], self.g[:1], crop)
 
     def __call__(self, q):
-        from twin.optics import camera_pose, instrument_pose
-        from twin.scene import extract_square
+        from twin.simulator.optics import camera_pose, instrument_pose
+        from twin.simulator.scene import extract_square
 
         (cx, cy), _ = extract_square(self.rig, self.scene, self.scene.samples[self.sample])
         c = np.array([cx, cy, 0.0])

@@ -69,8 +69,8 @@ def read_session_input(session_dir, *, rig=None, physical=None, skip_incomplete=
     """The session's work list (module docstring). rig / physical: paths overriding the session's
     own (their sha256 must match what the session recorded); configs: configuration ids to keep."""
     from twin.journal import read_journal
-    from twin.physical import load_physical
-    from twin.rig import load_rig
+    from twin.planner.physical import load_physical
+    from twin.planner.rig import load_rig
 
     log = log or (lambda m: print(m, file=sys.stderr))
     d = Path(session_dir).resolve()

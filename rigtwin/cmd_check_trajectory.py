@@ -2,7 +2,7 @@
 
 trajectory.npz holds ``t`` (n,) seconds, ``q`` (n, 4) radians in (camera_rail, camera_incl,
 light_rail, light_incl) order and ``move_index`` (n,) integers. The path is re-sampled with the
-lever-arm bound (twin.collision.resample_for_sweep: consecutive checked samples differ by at most
+lever-arm bound (twin.planner.collision.resample_for_sweep: consecutive checked samples differ by at most
 the safety margin of geom motion, first and last sample of every move always kept), then swept.
 Exit 0: clear; 1: the safety envelope is violated (one line names the first collision);
 2: missing or malformed input.
@@ -26,7 +26,7 @@ def add_parser(subparsers, name):
                               description=__doc__.split("\n\n")[0])
     p.add_argument("dir", metavar="DIR", type=Path, help="folder holding trajectory.npz (and plan.json)")
     p.add_argument("--rig", type=Path, default=None,
-                   help="rig description (default: plan.json's rig_path, else twin.rig.DEFAULT_RIG)")
+                   help="rig description (default: plan.json's rig_path, else twin.planner.rig.DEFAULT_RIG)")
     return p
 
 
@@ -61,7 +61,7 @@ def load_trajectory(path: Path):
 
 
 def _rig_path(args) -> Path:
-    from twin.rig import DEFAULT_RIG
+    from twin.planner.rig import DEFAULT_RIG
 
     if args.rig is not None:
         return args.rig
@@ -80,8 +80,8 @@ def _rig_path(args) -> Path:
 
 
 def run(args) -> int:
-    from twin.collision import RigCollider, resample_for_sweep
-    from twin.rig import load_rig
+    from twin.planner.collision import RigCollider, resample_for_sweep
+    from twin.planner.rig import load_rig
 
     t, q, move_index = load_trajectory(args.dir / "trajectory.npz")
     rig = load_rig(_rig_path(args))

@@ -34,7 +34,7 @@ def add_parser(subparsers, name):
 
 def run(args) -> int:
     from firmware_bridge.emulator import Emulator
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     rig = load_rig(args.rig)
     link = Path(args.link)

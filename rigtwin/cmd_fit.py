@@ -19,7 +19,7 @@ def add_parser(sub, name):
     p.add_argument("source", nargs="?", help="BTF_DIR or CAPTURE_DIR (omit with --truth)")
     p.add_argument("--truth", metavar="SCENE", help="evaluate the twin's truth of this scene YAML instead")
     p.add_argument("--sample", type=nonnegative_int, default=0, help="sample index (truth sources, default 0)")
-    p.add_argument("--pattern", default="thesis", help="truth: sampling pattern of twin.sampling (default thesis)")
+    p.add_argument("--pattern", default="thesis", help="truth: sampling pattern of twin.planner.sampling (default thesis)")
     p.add_argument("--crop", type=positive_int, default=64, help="truth: centred crop side in texels (default 64)")
     p.add_argument("--window", help="BTF_DIR / capture: texel window r0:r1,c0:c1 (default all)")
     p.add_argument("--model", choices=("pca", "neural", "unified"), default="neural")
@@ -42,7 +42,7 @@ def add_parser(sub, name):
                         "decoder for this many steps (0: the encoder's latents, as the thesis)")
     p.add_argument("--density-reference", metavar="PATTERN",
                    help="unified: weight the encoder's input configurations by their density against this "
-                        "sampling pattern of twin.sampling (the one the model was trained on, e.g. thesis), for a "
+                        "sampling pattern of twin.planner.sampling (the one the model was trained on, e.g. thesis), for a "
                         "capture on another or an uneven pattern (not in the thesis; README)")
     p.add_argument("--threads", type=nonnegative_int, default=1,
                    help="neural: torch threads (default 1, the count the defaults were measured with; 0: all cores; "
@@ -77,8 +77,8 @@ def run(args) -> int:
     if args.density_reference:
         if args.model != "unified":
             raise RigTwinError("--density-reference applies to --model unified only")
-        from twin.rig import DEFAULT_RIG, load_rig
-        from twin.sampling import make_pattern
+        from twin.planner.rig import DEFAULT_RIG, load_rig
+        from twin.planner.sampling import make_pattern
 
         try:
             pattern = make_pattern(args.density_reference)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 from rigtwin.args import image_scale
 from twin.errors import RigTwinError
-from twin.rig import DEFAULT_RIG, load_rig
-from twin.sampling import PATTERNS, make_pattern
+from twin.planner.rig import DEFAULT_RIG, load_rig
+from twin.planner.sampling import PATTERNS, make_pattern
 
 
 def add_parser(sub, name):
@@ -42,10 +42,10 @@ def add_parser(sub, name):
     p.add_argument("--workers", type=int, default=None,
                    help="processes beside this one for the swept collision checks (default: the cores less one; 0: none)")
     p.add_argument("--no-cache", action="store_true",
-                   help="sweep every move again rather than reuse earlier runs' (twin.arrival_cache, $RIGTWIN_CACHE)")
+                   help="sweep every move again rather than reuse earlier runs' (twin.planner.arrival_cache, $RIGTWIN_CACHE)")
     p.add_argument("--relief-mm", help="expected RMS relief per holder slot, SLOT=MM,... (e.g. 1=0.15): the report "
                                        "predicts the lowest view elevation each sample registers to half a texel")
-    p.add_argument("--scene", help="twin scene YAML: check the exposure bracket on it (twin.exposure, OUT/exposure.json) "
+    p.add_argument("--scene", help="twin scene YAML: check the exposure bracket on it (twin.simulator.exposure, OUT/exposure.json) "
                                    "and take the samples' relief from its truth (--relief-mm overrides a slot)")
 
 
@@ -76,7 +76,7 @@ def run(args) -> int:
             raise RigTwinError(f"--budget-hours must be a positive number, got {args.budget_hours}")
         rig = dataclasses.replace(rig, protocol=dataclasses.replace(rig.protocol, budget_hours=args.budget_hours))
     if args.exposures:
-        from twin.exposure import parse_bracket
+        from twin.simulator.exposure import parse_bracket
 
         rig = dataclasses.replace(rig, protocol=dataclasses.replace(rig.protocol,
                                                                     exposure_stack_s=tuple(parse_bracket(args.exposures))))
@@ -91,8 +91,8 @@ def run(args) -> int:
     pattern = make_pattern(args.pattern, n_views=args.n_views, n_lights=args.n_lights, grid_n=args.grid_n,
                            grid_lift=args.grid_lift, directions=args.directions,
                            light_azimuth_offset_deg=args.light_azimuth_offset_deg)
-    from twin.plan import make_plan
-    from twin.plan_report import write_plan
+    from twin.planner.plan import make_plan
+    from twin.planner.plan_report import write_plan
 
     if args.workers is not None and args.workers < 0:
         raise RigTwinError(f"--workers must be >= 0, got {args.workers}")
@@ -108,7 +108,7 @@ def run(args) -> int:
     print(f"motion {plan['motion_time_s'] / 60:.1f} min ({plan['motion_time_s'] / plan['naive_motion_time_s']:.3f} x "
           f"generation order, {res.motion_time_s / res.azimuth_sorted_motion_time_s:.3f} x azimuth-sorted); "
           f"total {tl.total_s / 3600:.2f} h, {tl.data_volume_bytes / 1e12:.2f} TB")
-    from twin.plan_report import calibration_groups
+    from twin.planner.plan_report import calibration_groups
 
     cal = res.calibration_stages
     if cal:
@@ -129,15 +129,15 @@ def run(args) -> int:
 
 
 def _reliability(args, rig, res):
-    """twin.reliability's per-slot prediction from --scene and/or --relief-mm (None without them)."""
+    """twin.planner.reliability's per-slot prediction from --scene and/or --relief-mm (None without them)."""
     if not (args.relief_mm or args.scene):
         return None
-    from twin.physical import DEFAULT_PHYSICAL, load_physical
-    from twin.reliability import parse_relief_mm, relief_from_scene, reliability_report
+    from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
+    from twin.planner.reliability import parse_relief_mm, relief_from_scene, reliability_report
 
     reliefs, names = {}, {}
     if args.scene:
-        from twin.scene import load_scene
+        from twin.simulator.scene import load_scene
 
         for slot, (name, r) in relief_from_scene(load_scene(args.scene), rig).items():
             reliefs[slot], names[slot] = r, name
@@ -150,10 +150,10 @@ def _reliability(args, rig, res):
 
 
 def exposure_check(args, rig, plan, out):
-    """The bracket against the scene (twin.exposure.check_scene): OUT/exposure.json, a line."""
+    """The bracket against the scene (twin.simulator.exposure.check_scene): OUT/exposure.json, a line."""
     from twin import fileio
-    from twin.exposure import check_scene
-    from twin.scene import load_scene
+    from twin.simulator.exposure import check_scene
+    from twin.simulator.scene import load_scene
 
     if not (math.isfinite(args.exposure_scale) and 0 < args.exposure_scale <= 1):
         raise RigTwinError(f"--exposure-scale must lie within (0, 1], got {args.exposure_scale}")

@@ -39,7 +39,7 @@ def add_parser(sub, name):
 
 
 def fibonacci(n):
-    from twin.sampling import GOLDEN_ANGLE, fibonacci_hemisphere
+    from twin.planner.sampling import GOLDEN_ANGLE, fibonacci_hemisphere
 
     return fibonacci_hemisphere(n, azimuth_offset=GOLDEN_ANGLE / 2)  # z = 1 - (i + 1/2) / n, azimuth (i + 1/2) g
 
@@ -49,9 +49,9 @@ def run(args) -> int:
 
     from pipeline import render_check as RC
     from pipeline.grid import holder_grid
-    from twin.physical import load_physical
-    from twin.rig import load_rig
-    from twin.scene import load_scene
+    from twin.planner.physical import load_physical
+    from twin.planner.rig import load_rig
+    from twin.simulator.scene import load_scene
 
     cap = Path(args.capture_dir)
     if cap.suffix in (".yaml", ".yml"):  # a scene file: the default rig, no shot configurations
@@ -72,7 +72,7 @@ def run(args) -> int:
         raise RigTwinError(f"--elevations {args.elevations!r}: expected a comma-separated list of degrees") from None
     configs = [(f"view {e:g} deg", q) for e, q in RC.unshot_joints(rig, els)]
     if args.shot and (cap / "truth" / "configurations").is_dir():
-        from twin.capture import truth_records
+        from twin.simulator.capture import truth_records
 
         recs = truth_records(cap / "truth")
         pick = np.linspace(0, len(recs) - 1, min(args.shot, len(recs))).round().astype(int)

@@ -9,7 +9,7 @@ from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_
 
 
 def add_parser(sub, name):
-    from twin.scene import DEFAULT_SCENE
+    from twin.simulator.scene import DEFAULT_SCENE
 
     p = sub.add_parser(name, help="render synthetic raw captures of a scene along a plan",
                        description="Render the plan's calibration stages and configurations into SESSION_DIR, "
@@ -31,7 +31,7 @@ def add_parser(sub, name):
 
 
 def run(args) -> int:
-    from twin.capture import check_spp_scale, simulate
+    from twin.simulator.capture import check_spp_scale, simulate
 
     check_spp_scale(args.scale, args.spp)
     t0 = time.perf_counter()

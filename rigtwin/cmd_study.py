@@ -12,7 +12,7 @@ from twin.errors import RigTwinError
 
 
 def add_parser(sub, name):
-    from twin.scene import DEFAULT_SCENE
+    from twin.simulator.scene import DEFAULT_SCENE
 
     p = sub.add_parser(name, help="sampling-pattern, angular-interpolation and unified-model studies on the twin's truth",
                        description="Studies evaluated from the twin's truth (no rendering): sampling, angular, unified.")
@@ -35,7 +35,7 @@ def add_parser(sub, name):
                         "fit's decoder (0: every fit from scratch with --steps)")
     p.add_argument("--models", default="interp,pca,neural", help="sampling: interp, pca, neural")
     p.add_argument("--hours", choices=("estimate", "plan"), default="estimate",
-                   help="sampling: capture hours from a cheap estimate (default) or twin.plan.make_plan (slow)")
+                   help="sampling: capture hours from a cheap estimate (default) or twin.planner.plan.make_plan (slow)")
     p.add_argument("--crop", type=positive_int, help="texel crop side (sampling/angular 32, unified 24)")
     p.add_argument("--steps", type=positive_int, help="neural / unified optimiser steps (sampling: of each sample's first neural fit)")
     p.add_argument("--reference", type=positive_int, default=1000, help="sampling: reference (light, view) pairs")
@@ -56,7 +56,7 @@ def _ints(text, opt):
 
 
 def run(args) -> int:
-    from twin.sampling import PATTERNS
+    from twin.planner.sampling import PATTERNS
 
     from pipeline.btf import study as S
 

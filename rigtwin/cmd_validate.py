@@ -11,8 +11,8 @@ from twin.errors import RigTwinError
 
 
 def add_parser(sub, name):
-    from twin.rig import DEFAULT_RIG
-    from twin.scene import DEFAULT_SCENE
+    from twin.planner.rig import DEFAULT_RIG
+    from twin.simulator.scene import DEFAULT_SCENE
 
     p = sub.add_parser(name, help="one command from protocol to error report (plan ... evaluate)",
                        description="Plan, run the whole session on the emulated servos with the twin camera, process, "

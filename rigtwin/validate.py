@@ -9,7 +9,7 @@ Stages, each in its own subfolder of DIR, each skipped when its inputs did not c
   fit/       rigtwin fit: neural model against PCA on the BTF
   evaluate/  rigtwin evaluate: every error against the truth
 then DIR/summary.json (the verdict and its checks, rigtwin.verdict; every figure under its stage's
-name; the exposure coverage of the run, twin.exposure; time per stage) and DIR/report.html.
+name; the exposure coverage of the run, twin.simulator.exposure; time per stage) and DIR/report.html.
 ``--thresholds FILE`` (YAML figure -> bound; a figure is a dotted path into summary.json, or a
 bare EVAL_JSON / plan.json / metrics.json key) makes the exit code 1 when a figure exceeds
 its bound (or falls below a bound written ``{min: x}``).
@@ -42,7 +42,7 @@ class Preset:
     fit_latent: int              # latent size of the neural model
     fit_crop: int                # texels across the fitted crop of each sample
     fit_steps: int | None       # training length (None: the fit command's default)
-    truth_supersample: int       # rays per texel side of the true reflectance (twin.capture)
+    truth_supersample: int       # rays per texel side of the true reflectance (twin.simulator.capture)
     seed: int = 0
 
 
@@ -152,8 +152,8 @@ def _file_sha(path) -> str:
 
 
 def stage_plan(s: Settings):
-    from twin.rig import load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.rig import load_rig
+    from twin.planner.sampling import make_pattern
 
     rig = load_rig(s.rig)
     p = s.preset
@@ -163,7 +163,7 @@ def stage_plan(s: Settings):
     from rigtwin.cmd_plan import calibration_overrides
 
     rig = calibration_overrides(rig, p.modeling_views, p.target_views)
-    from twin.scene import load_scene as _load_scene
+    from twin.simulator.scene import load_scene as _load_scene
 
     inputs = {"rig_sha256": rig.sha256, "pattern": s.pattern, "options": opts, "modeling_views": p.modeling_views,
               "scene_sha256": _load_scene(s.scene).sha256,
@@ -171,12 +171,12 @@ def stage_plan(s: Settings):
               "directions_sha256": _file_sha(s.directions) if s.directions else None}
 
     def work(d):
-        from twin.plan import make_plan
-        from twin.plan_report import write_plan
+        from twin.planner.plan import make_plan
+        from twin.planner.plan_report import write_plan
 
-        from twin.physical import DEFAULT_PHYSICAL, load_physical
-        from twin.reliability import relief_from_scene, reliability_report
-        from twin.scene import load_scene
+        from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
+        from twin.planner.reliability import relief_from_scene, reliability_report
+        from twin.simulator.scene import load_scene
 
         res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
         rel = relief_from_scene(load_scene(s.scene), rig)
@@ -201,8 +201,8 @@ def stage_run(s: Settings, plan):
     the twin camera shooting each stop and writing the truth beside the session."""
     from firmware_bridge.emulator import Emulator
     from firmware_bridge.executor import execute
-    from twin.rig import load_rig
-    from twin.scene import load_scene
+    from twin.planner.rig import load_rig
+    from twin.simulator.scene import load_scene
 
     p = s.preset
     rig = load_rig(s.rig)
@@ -308,7 +308,7 @@ def _read(path):
 
 
 def build_summary(s: Settings, results: dict) -> dict:
-    from twin.plan_report import PLAN_KEYS
+    from twin.planner.plan_report import PLAN_KEYS
 
     plan = _read(results["plan"].dir / "plan.json") or {}
     ev = _read(results["evaluate"].dir / "eval.json") or {}
@@ -332,9 +332,9 @@ def build_summary(s: Settings, results: dict) -> dict:
     }
     for name, r in results.items():
         stages[name].update(seconds=r.seconds, skipped=r.skipped, dir=str(r.dir), outputs_sha256=r.outputs_sha256)
-    from twin.exposure import from_truth
-    from twin.rig import load_rig
-    from twin.scene import load_scene
+    from twin.simulator.exposure import from_truth
+    from twin.planner.rig import load_rig
+    from twin.simulator.scene import load_scene
 
     scene = load_scene(s.scene)
     return {"preset": asdict(s.preset), "rig": s.rig, "scene": s.scene, "pattern": s.pattern,
@@ -360,7 +360,7 @@ def validate(s: Settings) -> tuple:
     summary["thresholds"] = {"file": s.thresholds, "failures": [{"figure": n, "value": v, "bound": b}
                                                                 for n, v, b in failures]} if thresholds else None
     from rigtwin.verdict import verdict
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     v = verdict(summary, load_rig(s.rig), thresholds, failures)
     summary = {"verdict": v["verdict"], "checks": v["checks"], "check_counts": v["counts"], **summary}

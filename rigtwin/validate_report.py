@@ -56,9 +56,9 @@ def exposure_html(exp) -> str:
 
 
 def window_names(scene_path) -> dict:
-    """{pipeline window index: sample name}: the twin's truth index (twin.capture.TruthWriter)."""
-    from twin.physical import load_physical
-    from twin.scene import load_scene
+    """{pipeline window index: sample name}: the twin's truth index (twin.simulator.capture.TruthWriter)."""
+    from twin.planner.physical import load_physical
+    from twin.simulator.scene import load_scene
 
     scene = load_scene(scene_path)
     phys = load_physical(scene.physical) if scene.physical else None

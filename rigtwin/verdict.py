@@ -6,7 +6,7 @@ Every check gives pass, warn or fail; the verdict is the worst of them. Checks:
 - the emulated run: every unit shot, and the session's time against the plan's timeline
   (run.json timeline_rel_err, the twin camera's compute excluded): pass within TIMELINE_PASS,
   warn within TIMELINE_WARN, fail beyond;
-- exposure coverage (twin.exposure): warn when some configuration's bracket clips or leaves
+- exposure coverage (twin.simulator.exposure): warn when some configuration's bracket clips or leaves
   pixels in the noise floor (with the bracket that would fix it);
 - calibration and reconstruction figures against two bounds: the PRESET's bound (what that
   preset is known to reach, measured on this machine with some headroom: above it is a
@@ -22,7 +22,7 @@ import math
 ORDER = {"pass": 0, "warn": 1, "fail": 2}
 TIMELINE_PASS = 0.02  # |measured / predicted - 1| of the session (issue 19: the plan's timeline holds to 2 %)
 TIMELINE_WARN = 0.10  # up to this a loaded host (its stalls magnified by the time scale) explains it
-LIMIT_RATIO_MAX = 1.0 + 1e-5  # ratios are resolved to 1e-5 (twin.plan_report)
+LIMIT_RATIO_MAX = 1.0 + 1e-5  # ratios are resolved to 1e-5 (twin.planner.plan_report)
 
 # (figure, label, unit, capture bound, why the capture bound): the capture bounds are assumptions
 # of what a real capture needs, with the reason

@@ -1,7 +1,7 @@
 # Default scene of the rig twin (issue 4): four different samples in the 10x10 cm holder, the
 # holder frame with its 12 green targets, the LED and the ceiling light, the lens, and the
 # calibration objects (ColorChecker, Spectralon, circles target). Units are in the field names;
-# twin/scene.py converts them to SI and names the field in every error. Every value not in the
+# twin/simulator/scene.py converts them to SI and names the field in every error. Every value not in the
 # thesis is an assumption (docs/rendering.md lists them).
 #
 # What a rig owner knows (holder slots, extract, frame-target layout, calibration objects, LED

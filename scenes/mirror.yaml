@@ -1,5 +1,5 @@
 # The default scene with its leather (slot 3) replaced by a near-mirror plate: the exposure
-# check's case (twin/exposure.py). In a mirror configuration the plate reflects the LED itself,
+# check's case (twin/simulator/exposure.py). In a mirror configuration the plate reflects the LED itself,
 # far beyond what the protocol's shortest exposure holds. Everything else as scenes/default.yaml.
 name: mirror
 seed: 20240401                  # seeds every procedural map and the target poses

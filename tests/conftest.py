@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from twin.gl_env import set_default_gl_backend
-from twin.render.variant import llvm_safe
+from twin.simulator.render.variant import llvm_safe
 
 set_default_gl_backend()  # before any test imports mujoco (the rigtwin program does the same)
 llvm_safe()  # DRJIT_LIBLLVM_PATH before any test module imports mitsuba (tests/test_btf_truth.py)
@@ -12,7 +12,7 @@ llvm_safe()  # DRJIT_LIBLLVM_PATH before any test module imports mitsuba (tests/
 
 @pytest.fixture(autouse=True, scope="session")
 def _arrival_cache_dir(tmp_path_factory):
-    """The planner's on-disk arrival cache (twin.arrival_cache) in a folder of this test session,
+    """The planner's on-disk arrival cache (twin.planner.arrival_cache) in a folder of this test session,
     not the user's ~/.cache: every run starts cold."""
     old = os.environ.get("RIGTWIN_CACHE")
     os.environ["RIGTWIN_CACHE"] = str(tmp_path_factory.mktemp("rigtwin_cache"))
@@ -31,6 +31,6 @@ def rng():
 
 @pytest.fixture(scope="session")
 def rig():
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     return load_rig()

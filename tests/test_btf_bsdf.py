@@ -1,4 +1,4 @@
-"""The ``btf`` BSDF (twin/btf_bsdf.py, pipeline/btf/render_model.py).
+"""The ``btf`` BSDF (twin/simulator/btf_bsdf.py, pipeline/btf/render_model.py).
 
 Tolerances, per quantity:
 * interpolation weights and values against pipeline.btf.interpolate / numpy decoders: float32
@@ -18,8 +18,8 @@ import warnings
 import numpy as np
 import pytest
 
-from twin import btf_bsdf as B
-from twin import render as R
+from twin.simulator import btf_bsdf as B
+from twin.simulator import render as R
 from pipeline.btf.interpolate import pair_weights
 from pipeline.btf.render_model import RenderModel, model_from_arrays
 
@@ -35,7 +35,7 @@ def mi():
 
 
 def fibonacci(n):
-    from twin.sampling import GOLDEN_ANGLE, fibonacci_hemisphere
+    from twin.planner.sampling import GOLDEN_ANGLE, fibonacci_hemisphere
 
     return fibonacci_hemisphere(n, azimuth_offset=GOLDEN_ANGLE / 2)  # z = 1 - (i + 1/2) / n, azimuth (i + 1/2) g
 
@@ -54,7 +54,7 @@ def vec(mi, a):
 
 def thesis_configurations(rig):
     from pipeline.btf.dataset import pattern_configurations
-    from twin.sampling import make_pattern
+    from twin.planner.sampling import make_pattern
 
     return pattern_configurations(make_pattern("thesis"), rig)
 
@@ -227,8 +227,8 @@ def test_lambertian_btf_renders_as_diffuse(mi, rig):
     the Spectralon's square renders as Mitsuba's diffuse: under the ceiling light (full
     transport) the mean pixel difference of two independent renders lies within 4 standard
     errors; under the LED (direct light, no noise) every inner pixel within 0.5 %."""
-    from twin.optics import camera_model, camera_pose
-    from twin.scene import load_scene
+    from twin.simulator.optics import camera_model, camera_pose
+    from twin.simulator.scene import load_scene
 
     scene = load_scene()
     Ls, Vs = fibonacci(1600), fibonacci(5)
@@ -241,7 +241,7 @@ def test_lambertian_btf_renders_as_diffuse(mi, rig):
     cam = camera_model(rig, scene, 1 / 32)
     C, Rm = camera_pose(rig, scene, q)
     vv, uu = np.mgrid[0:cam.height, 0:cam.width]
-    from twin.optics import pixel_rays
+    from twin.simulator.optics import pixel_rays
 
     d = pixel_rays(cam, C, Rm, np.column_stack([uu.ravel(), vv.ravel()]).astype(float))
     P = C + (-C[2] / d[:, 2])[:, None] * d

@@ -5,7 +5,7 @@ import pytest
 from pipeline.btf import dataset as D
 from pipeline.btf import interpolate as I
 from pipeline.btf import pca as PC
-from twin.sampling import fibonacci_hemisphere
+from twin.planner.sampling import fibonacci_hemisphere
 
 
 def _hemi(rng, n, min_z=0.1):
@@ -44,7 +44,7 @@ def test_splits_seeded_disjoint_complete():
 
 
 def test_thesis_pattern_configurations(rig):
-    from twin.sampling import make_pattern
+    from twin.planner.sampling import make_pattern
 
     L, V = D.pattern_configurations(make_pattern("thesis"), rig)
     s = np.sin(rig.geometry.min_elevation)
@@ -107,7 +107,7 @@ def test_linear_precision_inside_hull(method, rng):
 
 @pytest.mark.parametrize("method", list(I.METHODS))
 def test_pair_weights_reproduce_sampled_configurations(method):
-    from twin.sampling import fibonacci_hemisphere as fib
+    from twin.planner.sampling import fibonacci_hemisphere as fib
 
     views = fib(8)
     lights = fib(12, 0.5)

@@ -9,7 +9,7 @@ import torch  # noqa: E402  (a required dependency: a broken install fails, neve
 from pipeline.btf import dataset as D  # noqa: E402
 from pipeline.btf import neural as N  # noqa: E402
 from pipeline.btf import unified as U  # noqa: E402
-from twin.sampling import fibonacci_hemisphere  # noqa: E402
+from twin.planner.sampling import fibonacci_hemisphere  # noqa: E402
 
 
 def _tiny(rng, n_views=6, n_lights=10, shape=(6, 6)):
@@ -600,8 +600,8 @@ def test_error_by_view_bands_and_top_share():
 
 
 def _thesis_configurations():
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
 
     return D.pattern_configurations(make_pattern("thesis"), load_rig(DEFAULT_RIG))
 

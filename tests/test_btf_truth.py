@@ -1,4 +1,4 @@
-"""pipeline/btf.truth against twin.render.true_reflectance, and rigtwin fit on the twin's truth."""
+"""pipeline/btf.truth against twin.simulator.render.true_reflectance, and rigtwin fit on the twin's truth."""
 import json
 
 import numpy as np
@@ -9,16 +9,16 @@ import mitsuba  # noqa: F401,E402  (a required dependency: a broken install fail
 
 @pytest.fixture(scope="module")
 def scene():
-    from twin.scene import load_scene
+    from twin.simulator.scene import load_scene
 
     return load_scene("scenes/default.yaml")
 
 
 def test_truth_abrdf_matches_true_reflectance(scene, rig):
     from pipeline.btf.truth import truth_abrdf
-    from twin import render
-    from twin.optics import instrument_pose
-    from twin.scene import extract_window, slot_placement
+    from twin.simulator import render
+    from twin.simulator.optics import instrument_pose
+    from twin.simulator.scene import extract_window, slot_placement
 
     q = np.radians([20.0, 50.0, 200.0, 35.0])
     full = render.true_reflectance(scene, rig, q, sample=0)

@@ -43,7 +43,7 @@ def test_session_layout(tiny, rig):
 
 
 def test_shots_read_back(tiny, rig):
-    from twin.dng import read_dng
+    from twin.simulator.dng import read_dng
 
     root, _ = tiny
     stack = sorted((root / "a" / "raw").glob("*_primary_*.dng"))

@@ -21,7 +21,7 @@ def _write(folder, t, q, move_index, **extra):
 def _trajectory(light_rail_end, n=1500):
     """1 kHz, two moves: the camera rises from 20 to 40 deg, then the light carriage drives from
     pi to `light_rail_end` (light arm near the zenith, so only the carriages can meet). As in
-    twin.motion.sample_moves, the second move starts at the time (and state) the first one ends."""
+    twin.planner.motion.sample_moves, the second move starts at the time (and state) the first one ends."""
     t = np.concatenate([np.arange(n), np.arange(n) + n - 1]) * 1e-3
     s = np.linspace(0, 1, n)
     cam_incl = np.concatenate([D(20) + D(20) * s, np.full(n, D(40))])
@@ -45,7 +45,7 @@ def test_carriages_driven_together_fail(tmp_path, capsys):
     assert "collision at t=" in err[0] and "camera_carriage" in err[0] and "light_carriage" in err[0]
     # first raw sample whose rail gap is inside the envelope gap of the two boxes (their inner
     # edges at radius rho, angle beta from each centre); the refinement reports it to the ms
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     g = load_rig().geometry
     r_in, half = g.rail_radius - g.carriage.width / 2, g.carriage.length / 2
@@ -63,7 +63,7 @@ def test_plan_rig_path_is_used(tmp_path, capsys):
 
 
 def test_rig_option_overrides_plan(tmp_path):
-    from twin.rig import DEFAULT_RIG
+    from twin.planner.rig import DEFAULT_RIG
 
     d = _write(tmp_path / "plan", *_trajectory(2.0))
     (d / "plan.json").write_text(json.dumps({"rig_path": "missing.yaml"}))

@@ -2,7 +2,7 @@
 import pytest
 
 from rigtwin.cli import main
-from twin.rig import DEFAULT_RIG
+from twin.planner.rig import DEFAULT_RIG
 
 
 def run(capsys, argv):
@@ -209,7 +209,7 @@ def test_numeric_option_refused_at_parse_time(capsys, tmp_path, argv, needle):
 def tiny_btf_dir(tmp_path, rng):
     """A BTF_DIR of 5 x 6 texels at 4 configurations."""
     from pipeline import btf_io
-    from twin.sampling import fibonacci_hemisphere
+    from twin.planner.sampling import fibonacci_hemisphere
 
     recs = []
     for i, (v, lgt) in enumerate(zip(fibonacci_hemisphere(4), fibonacci_hemisphere(4, 0.5))):

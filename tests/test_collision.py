@@ -1,4 +1,4 @@
-"""Swept collision check, clearances, lever arms and occlusion rays (twin.collision)."""
+"""Swept collision check, clearances, lever arms and occlusion rays (twin.planner.collision)."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from twin.collision import (OCCLUSION_CAMERA_SHADOWS_HOLDER, OCCLUSION_LIGHT_BLOCKS_VIEW, RigCollider,
+from twin.planner.collision import (OCCLUSION_CAMERA_SHADOWS_HOLDER, OCCLUSION_LIGHT_BLOCKS_VIEW, RigCollider,
                             resample_for_sweep)
 from twin.errors import RigTwinError
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import rawpy
 
-from twin import dng
-from twin.dng import read_dng, sidecar_path, write_dng
+from twin.simulator import dng
+from twin.simulator.dng import read_dng, sidecar_path, write_dng
 from twin.errors import RigTwinError
-from twin.sensor import REFERENCE_LED_IRRADIANCE, SensorModel
+from twin.simulator.sensor import REFERENCE_LED_IRRADIANCE, SensorModel
 
 SHAPE = (64, 96)
 SPECTRALON = 0.99 / math.pi * math.cos(math.radians(3.0)) * REFERENCE_LED_IRRADIANCE

@@ -25,10 +25,10 @@ from firmware_bridge.emulator import Emulator
 from firmware_bridge.executor import CollisionError, ExecutorError, SimBackend, execute
 from firmware_bridge.journal import Journal, JournalError, read_journal
 from rigtwin.cli import main
-from twin.collision import RigCollider
-from twin.rig import load_rig
-from twin.scene import load_scene
-from twin.timeline import configuration_shooting_s
+from twin.planner.collision import RigCollider
+from twin.planner.rig import load_rig
+from twin.simulator.scene import load_scene
+from twin.planner.timeline import configuration_shooting_s
 
 REPO = Path(__file__).resolve().parent.parent
 RIGTWIN = [sys.executable, "-m", "rigtwin"]
@@ -291,7 +291,7 @@ def test_command_camera_failure_stops_the_run_safely(plan6, rig, tmp_path, capsy
 def test_twin_camera_shoots_dngs(plan6, tmp_path):
     """Simulated servos with the twin camera: each configuration's shots rendered and written
     as DNGs that read back, the journal listing them."""
-    from twin.dng import read_dng
+    from twin.simulator.dng import read_dng
 
     session = tmp_path / "s"
     assert main(["run", str(plan6), "--backend", "sim", "--camera", "twin", "--out", str(session),

@@ -1,4 +1,4 @@
-"""twin.exposure: the bracket's coverage of each configuration's dynamic range (issue 19).
+"""twin.simulator.exposure: the bracket's coverage of each configuration's dynamic range (issue 19).
 
 Feature tests on the mirror scene (scenes/mirror.yaml: the default scene with a near-mirror
 plate in slot 3) at 1/32 scale, and exact checks of the figures on hand-made pixel rates."""
@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from twin.errors import RigTwinError
-from twin.exposure import (MAX_CLIPPED, NOISE_SNR, Limits, check_scene, coverage_of_rates, electrons_for_snr,
+from twin.simulator.exposure import (MAX_CLIPPED, NOISE_SNR, Limits, check_scene, coverage_of_rates, electrons_for_snr,
                            hours_added, parse_bracket, suggest_bracket)
-from twin.kinematics import config_solutions, direction_from_angles
-from twin.rig import load_rig
-from twin.scene import load_scene
-from twin.sensor import SensorModel
+from twin.planner.kinematics import config_solutions, direction_from_angles
+from twin.planner.rig import load_rig
+from twin.simulator.scene import load_scene
+from twin.simulator.sensor import SensorModel
 
 MIRROR = Path(__file__).resolve().parent.parent / "scenes" / "mirror.yaml"
 

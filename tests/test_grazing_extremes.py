@@ -11,7 +11,7 @@ from pipeline.evaluate import registration_error, reliable_min_elevation
 from pipeline.grid import TexelGrid
 from pipeline.heightfield import range_edge_check
 from pipeline.photometric import fuse_nehab_2005, slopes_from_normals, woodham_1980_robust
-from twin.reliability import predicted_registration_texel, predicted_reliable_min_elevation_deg
+from twin.planner.reliability import predicted_registration_texel, predicted_reliable_min_elevation_deg
 
 SPACING = 1.953125e-4  # the default texel spacing (m)
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from twin.errors import RigTwinError
-from twin.kinematics import (angles_from_direction, arm_solutions, carriage_gap_ok, check_directions,
+from twin.planner.kinematics import (angles_from_direction, arm_solutions, carriage_gap_ok, check_directions,
                              config_solutions, direction_from_angles, direction_from_arm_joints)
 
 # directions are unit vectors built from double-precision trig: round trips hold to ~1e-15;

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from twin.motion import MoveGenerator, limit_ratios_fd, min_time_1d, phase_sync_duration, sample_moves
+from twin.planner.motion import MoveGenerator, limit_ratios_fd, min_time_1d, phase_sync_duration, sample_moves
 
 
 def test_min_time_hand_checked():

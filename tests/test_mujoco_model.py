@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from twin import mjcf
-from twin.kinematics import directions_from_joints
-from twin.rig import load_rig
+from twin.planner import mjcf
+from twin.planner.kinematics import directions_from_joints
+from twin.planner.rig import load_rig
 
 RIG_MODELS = Path(__file__).resolve().parent.parent / "rig_models"
 SCENES = sorted(RIG_MODELS.rglob("*.xml"))
@@ -39,7 +39,7 @@ def test_model_steps_without_warnings(path):
 def test_committed_model_matches_rig_yaml(yaml_path):
     r = load_rig(yaml_path)
     assert (yaml_path.parent / "rig.xml").read_text() == mjcf.build_mjcf(r), \
-        "rig.xml is stale: regenerate with twin.mjcf.write_models(load_rig(...), folder)"
+        "rig.xml is stale: regenerate with twin.planner.mjcf.write_models(load_rig(...), folder)"
     assert (yaml_path.parent / "scene.xml").read_text() == mjcf.build_scene_mjcf(r)
 
 
@@ -133,7 +133,7 @@ def test_only_cross_pairs_collide(rig, rng):
     """Parent/child filtering keeps each side (carriage + arm) from colliding with itself, while
     carriages (children of the world body) still meet the static geoms and each other; the
     collider checks a superset of the pairs MuJoCo lets through."""
-    from twin.collision import RigCollider
+    from twin.planner.collision import RigCollider
 
     margin = f'margin="{mjcf._f(rig.geometry.safety_margin / 2)}"'
     xml = mjcf.build_mjcf(rig)

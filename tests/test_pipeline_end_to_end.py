@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rigtwin.cli import main
-from twin.scene import DEFAULT_SCENE
+from twin.simulator.scene import DEFAULT_SCENE
 
 IDS = "0,12,24"
 

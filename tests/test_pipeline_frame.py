@@ -17,7 +17,7 @@ GREEN, ALU = np.array([0.2, 0.8, 0.25]), np.array([0.05, 0.09, 0.05])  # camera 
 
 
 def _camera_distance():
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     return load_rig().arms["camera"].distance  # the rig description's (902 mm)
 
@@ -27,7 +27,7 @@ CAM_D = _camera_distance()
 
 @pytest.fixture(scope="module")
 def targets():
-    from twin.scene import load_scene
+    from twin.simulator.scene import load_scene
 
     return FrameTargets.from_scene(load_scene())
 

@@ -45,8 +45,8 @@ def _draw_view(T, scene, K=K_TRUE, dist=DIST_TRUE):
 
 @pytest.fixture(scope="module")
 def views():
-    from twin.rig import load_rig
-    from twin.scene import load_scene, target_poses
+    from twin.planner.rig import load_rig
+    from twin.simulator.scene import load_scene, target_poses
 
     scene = load_scene()
     poses = target_poses(scene, load_rig())  # the scene's 20 handheld views

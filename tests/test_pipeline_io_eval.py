@@ -48,7 +48,7 @@ def test_exr_round_trip_and_errors(tmp_path):
 def test_holder_grid_windows_tile_the_aperture(rig):
     from dataclasses import replace
 
-    from twin.physical import load_physical
+    from twin.planner.physical import load_physical
 
     g = holder_grid(rig, replace(load_physical(), extract=None))
     assert g.shape == (512, 512) and g.spacing == pytest.approx(0.05 / 256)
@@ -63,10 +63,10 @@ def test_holder_grid_windows_are_the_extracts(rig):
     """With the default 40 mm extract each window is the truth's centred square (204 texels:
     40 mm at 0.195 mm rounded to n's parity), and a decimated grid's window covers it plus a
     ring of coarse texels (what upsample_height reads)."""
-    from twin.render import true_heightfield
-    from twin.scene import extract_window, load_scene
+    from twin.simulator.render import true_heightfield
+    from twin.simulator.scene import extract_window, load_scene
 
-    from twin.physical import load_physical
+    from twin.planner.physical import load_physical
 
     sc, phys = load_scene(), load_physical()
     g = holder_grid(rig, phys)  # the pipeline's grid (physical description) matches the twin's truth

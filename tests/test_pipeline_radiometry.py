@@ -11,7 +11,7 @@ from twin.errors import RigTwinError
 
 @pytest.fixture(scope="module")
 def scene():
-    from twin.scene import load_scene
+    from twin.simulator.scene import load_scene
 
     return load_scene()
 
@@ -22,7 +22,7 @@ def ref(scene):
 
 
 def test_reference_matches_the_twins_patch_colours(scene, ref):
-    from twin.render import colorchecker_rgb
+    from twin.simulator.render import colorchecker_rgb
 
     # same formula (RGB(R S) / RGB(S)); the sRGB matrices differ in their 4th-6th digits
     assert np.allclose(ref, colorchecker_rgb(scene.colorchecker.reference, scene.led.spectrum), atol=2e-4)
@@ -79,14 +79,14 @@ def test_near_singular_fits_are_reported(ref, rng):
 
 def _camera_1_8(scene, rig, q):
     """The twin's true camera at 1/8 for joints q: (rvec, tvec, K, dist)."""
-    from twin.optics import camera_model, camera_pose, rvec_tvec
+    from twin.simulator.optics import camera_model, camera_pose, rvec_tvec
 
     cam = camera_model(rig, scene, 0.125)
     return (*rvec_tvec(*camera_pose(rig, scene, q)), cam.K, np.asarray(cam.dist))
 
 
 def test_locations_corners_equal_geometry(scene, rig):
-    from twin.physical import load_physical
+    from twin.planner.physical import load_physical
 
     q = np.radians([0.0, 60.0, 180.0, 87.0])
     phys = load_physical(scene.physical)
@@ -102,7 +102,7 @@ def test_locations_corners_equal_geometry(scene, rig):
 
 
 def test_corners_file_and_patch_means(tmp_path, scene, rig):
-    from twin.physical import load_physical
+    from twin.planner.physical import load_physical
 
     q = np.radians([0.0, 60.0, 180.0, 87.0])
     phys = load_physical(scene.physical)

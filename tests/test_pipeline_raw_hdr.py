@@ -5,16 +5,16 @@ import numpy as np
 import pytest
 
 from pipeline.hdr import estimate_noise, merge_stack, noise_from_datasheet, snr_gain_db
-from twin.physical import load_physical
+from twin.planner.physical import load_physical
 
 
 def noise_from_rig(rig, iso, scale):
     """The datasheet noise model for a twin image at ``scale`` (its width from the scale)."""
     return noise_from_datasheet(rig, load_physical(), iso, round(rig.camera.width_px * scale))
 from pipeline.raw import RawImage, demosaic, read_raw, read_stack, stack_paths
-from twin.dng import write_dng
+from twin.simulator.dng import write_dng
 from twin.errors import RigTwinError
-from twin.sensor import SensorModel
+from twin.simulator.sensor import SensorModel
 
 
 def _raws(sensor, stack, times, iso):

@@ -65,8 +65,8 @@ def test_outside_the_image_is_nan_and_blocks_agree():
 
 def test_textured_plane_comes_back():
     # an image of a plane textured with a smooth pattern t(x, y), drawn by casting every pixel's
-    # ray onto z = 0 (twin.optics.pixel_rays, the exact inverse of the projection)
-    from twin.optics import CameraModel, pixel_rays
+    # ray onto z = 0 (twin.simulator.optics.pixel_rays, the exact inverse of the projection)
+    from twin.simulator.optics import CameraModel, pixel_rays
 
     import cv2
 

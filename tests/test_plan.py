@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from rigtwin.cli import main
-from twin.kinematics import carriage_gap_ok, directions_from_joints
-from twin.plan_report import PLAN_KEYS
+from twin.planner.kinematics import carriage_gap_ok, directions_from_joints
+from twin.planner.plan_report import PLAN_KEYS
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +110,8 @@ def test_thesis_plan_acceptance(tmp_path):
 def test_clustered_order_for_large_patterns(monkeypatch, rig):
     """Above CLUSTER_ABOVE configurations the order is found view by view: still every
     configuration once, each view's lights together, no collision."""
-    import twin.plan as tp
-    from twin.sampling import make_pattern
+    import twin.planner.plan as tp
+    from twin.planner.sampling import make_pattern
 
     monkeypatch.setattr(tp, "CLUSTER_ABOVE", 10)
     res = tp.make_plan(rig, make_pattern("fibonacci", n_views=8, n_lights=8), progress=False)
@@ -126,8 +126,8 @@ def test_zenith_camera_with_lights_all_around(monkeypatch, rig, tmp_path):
     """Regression (UBO2014): a camera at the zenith with lights on rings around it, ordered view
     by view. The light must not swing over the zenith through the camera; the repair has to rule
     out all 72 rail candidates of the zenith stop at once."""
-    import twin.plan as tp
-    from twin.sampling import make_pattern
+    import twin.planner.plan as tp
+    from twin.planner.sampling import make_pattern
 
     rows = (["az_deg,el_deg,kind", "0,90,view"] + [f"{60 * k},79,view" for k in range(6)]
             + [f"{360 * k / n},{90 - th},light" for th, n in ((0, 1), (11, 6), (23.5, 12), (30, 12)) for k in range(n)])
@@ -141,8 +141,8 @@ def test_zenith_camera_with_lights_all_around(monkeypatch, rig, tmp_path):
 def test_cost_matrix_is_the_cheapest_branch_pair(rig, rng):
     """The vectorised closed-form matrix against a plain loop over branch-representative pairs:
     rail angles modulo 2 pi, a free (zenith, NaN) rail moves by 0, absent branch pairs skipped."""
-    from twin.motion import phase_sync_duration
-    from twin.ordering import cost_matrix, wrap_pi
+    from twin.planner.motion import phase_sync_duration
+    from twin.planner.ordering import cost_matrix, wrap_pi
 
     n = 9
     reps = np.empty((n, 4, 4))
@@ -171,10 +171,10 @@ def test_cost_matrix_is_the_cheapest_branch_pair(rig, rng):
 def test_replan_reuses_swept_arrivals(rig):
     """A second plan of the same rig in one process sweeps nothing again (arrivals cached by
     their endpoints under the rig's hash) and gives the same plan."""
-    import twin.arrivals as ta
-    import twin.plan as tp
-    from twin.collision import RigCollider
-    from twin.sampling import make_pattern
+    import twin.planner.arrivals as ta
+    import twin.planner.plan as tp
+    from twin.planner.collision import RigCollider
+    from twin.planner.sampling import make_pattern
 
     pat = make_pattern("fibonacci", n_views=6, n_lights=6)
     ta.forget_arrivals(rig)
@@ -191,9 +191,9 @@ def test_replan_reuses_swept_arrivals(rig):
 def test_detour_searches_side_by_side_equal_one_by_one(rig, rng):
     """The Realiser's batched detour searches give each blocked move the arrival plan_arrival
     (the executor's re-planning) finds for it alone."""
-    import twin.arrivals as ta
-    from twin.collision import RigCollider
-    from twin.motion import MoveGenerator
+    import twin.planner.arrivals as ta
+    from twin.planner.collision import RigCollider
+    from twin.planner.motion import MoveGenerator
 
     col, gen = RigCollider(rig), MoveGenerator.for_rig(rig)
     blocked = []

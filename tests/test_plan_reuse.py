@@ -1,13 +1,13 @@
 """The planner's speed paths give the same plan: swept checks spread over worker processes
-(twin.sweep_pool) and arrivals reused from the disk cache of an earlier run (twin.arrival_cache)."""
+(twin.planner.sweep_pool) and arrivals reused from the disk cache of an earlier run (twin.planner.arrival_cache)."""
 import json
 import time
 
 import numpy as np
 import pytest
 
-from twin.collision import RigCollider
-from twin.sweep_pool import split_parts
+from twin.planner.collision import RigCollider
+from twin.planner.sweep_pool import split_parts
 
 POOL_START_TIMEOUT_S = 120  # a worker starts in about a second; a loaded CI machine is slower
 
@@ -68,7 +68,7 @@ def test_pool_worker_death_sweeps_its_part_here(rig, rng):
 def test_pool_failures_are_raised_and_end_the_pool(rig, rng):
     """A worker's exception reaches the caller; an exception here (the caller's part) closes the
     pool, so that no worker's answer is left unread for the next batch."""
-    from twin.sweep_pool import MIN_SEGMENTS
+    from twin.planner.sweep_pool import MIN_SEGMENTS
 
     col = RigCollider(rig)
     q0, q1 = _random_segments(rig, rng, 2 * MIN_SEGMENTS)
@@ -88,8 +88,8 @@ def test_pool_failures_are_raised_and_end_the_pool(rig, rng):
 
 
 def test_plan_with_workers_equals_plan_without(rig, monkeypatch):
-    import twin.plan as tp
-    from twin.sampling import make_pattern
+    import twin.planner.plan as tp
+    from twin.planner.sampling import make_pattern
 
     monkeypatch.setattr(tp, "POOL_MIN_CONFIGS", 0)
     pat = make_pattern("fibonacci", n_views=6, n_lights=6)
@@ -105,10 +105,10 @@ def test_disk_cache_reused_by_the_next_run(rig, tmp_path, monkeypatch):
     """A new process (here: this one with its memory cache dropped) reuses the arrivals an earlier
     run saved, sweeps none of them again and gives the same plan; a damaged file is ignored and
     replaced; RIGTWIN_CACHE=off writes nothing."""
-    import twin.arrival_cache as ac
-    import twin.arrivals as ta
-    import twin.plan as tp
-    from twin.sampling import make_pattern
+    import twin.planner.arrival_cache as ac
+    import twin.planner.arrivals as ta
+    import twin.planner.plan as tp
+    from twin.planner.sampling import make_pattern
 
     monkeypatch.setenv("RIGTWIN_CACHE", str(tmp_path / "cache"))
     pat = make_pattern("fibonacci", n_views=6, n_lights=6)
@@ -139,7 +139,7 @@ def test_disk_cache_reused_by_the_next_run(rig, tmp_path, monkeypatch):
 def test_disk_cache_key_follows_the_rig(rig):
     import dataclasses
 
-    import twin.arrival_cache as ac
+    import twin.planner.arrival_cache as ac
 
     other = dataclasses.replace(rig, sha256="0" * 64)
     assert ac.cache_key(other) != ac.cache_key(rig)

@@ -1,4 +1,4 @@
-"""twin.reliability: the plan's prediction of the lowest view elevation each sample registers
+"""twin.planner.reliability: the plan's prediction of the lowest view elevation each sample registers
 to half a texel, and the plan's warning (feature and exception tests)."""
 import json
 import math
@@ -8,18 +8,18 @@ import pytest
 
 from rigtwin.cli import main
 from twin.errors import RigTwinError
-from twin.scene import DEFAULT_SCENE
-from twin.reliability import (POSE_FLOOR_TEXEL, REGISTRATION_BOUND_TEXEL, parse_relief_mm,
+from twin.simulator.scene import DEFAULT_SCENE
+from twin.planner.reliability import (POSE_FLOOR_TEXEL, REGISTRATION_BOUND_TEXEL, parse_relief_mm,
                               predicted_registration_texel, predicted_reliable_min_elevation_deg, reliability_report)
 
 
 def test_prediction_is_where_the_model_meets_the_bound():
     for relief in (0.0, 0.1, 0.75, 3.0):
         e = predicted_reliable_min_elevation_deg(relief)
-        from twin.reliability import HEIGHT_ERROR_FLOOR_TEXEL, HEIGHT_ERROR_FRACTION, RELIEF_KEPT_TEXEL
+        from twin.planner.reliability import HEIGHT_ERROR_FLOOR_TEXEL, HEIGHT_ERROR_FRACTION, RELIEF_KEPT_TEXEL
 
         h = max(HEIGHT_ERROR_FLOOR_TEXEL, (HEIGHT_ERROR_FRACTION if relief > RELIEF_KEPT_TEXEL else 1.0) * relief)
-        from twin.reliability import predicted_height_error_texel
+        from twin.planner.reliability import predicted_height_error_texel
 
         assert predicted_height_error_texel(relief) == pytest.approx(h)
         # the model's registration at that elevation is the bound itself (the definition)

@@ -17,10 +17,10 @@ import warnings
 import numpy as np
 import pytest
 
-from twin import render as R
-from twin.optics import (airy_kernel, brown_from_ptlens, camera_model, camera_pose, distort_normalized,
+from twin.simulator import render as R
+from twin.simulator.optics import (airy_kernel, brown_from_ptlens, camera_model, camera_pose, distort_normalized,
                          pixel_rays, project, undistort_normalized, vignetting_map)
-from twin.scene import colorchecker_layout, load_scene, scene_from_dict
+from twin.simulator.scene import colorchecker_layout, load_scene, scene_from_dict
 
 Q = np.radians([10.0, 70.0, 190.0, 50.0])  # an oblique view, light on the far side
 
@@ -168,7 +168,7 @@ def test_region_render_equals_full_frame(scene, rig, jit_variant):
     reg = R.render_radiance(scene, rig, Q, region=True, **kw)
     full = R.render_radiance(scene, rig, Q, region=False, **kw)
     cam = camera_model(rig, scene, 1 / 32)
-    from twin.optics import region_mask
+    from twin.simulator.optics import region_mask
 
     C, Rm = camera_pose(rig, scene, Q)
     mask = region_mask(cam, C, Rm, R.subject_polygons(scene, rig, "samples"), scene.region_margin_px)
@@ -181,7 +181,7 @@ def test_region_equals_full_frame_at_eighth_scale(scene, rig, jit_variant):
     """At 1/8 the full frame (786k pixels) needs launches of 2^18 pixels; before launches were
     capped there, a 2^19-pixel launch summed samples in another order and a quarter of the
     region's pixels differed by float rounding (module _JIT_CHUNKS)."""
-    from twin.optics import region_mask
+    from twin.simulator.optics import region_mask
 
     kw = dict(scale=1 / 8, spp=4, seed=2, variant=jit_variant, lens=False)  # >= 3 samples to sum
     reg = R.render_radiance(scene, rig, Q, region=True, **kw)
@@ -285,8 +285,8 @@ def test_true_reflectance_of_a_lambertian(rig, variant):
     if variant.endswith("spectral"):
         pytest.skip("RGB variants only")
     f = R.true_reflectance(sc, rig, Q, sample=1, variant=variant)
-    from twin.optics import instrument_pose
-    from twin.scene import extract_window, texel_centres
+    from twin.simulator.optics import instrument_pose
+    from twin.simulator.scene import extract_window, texel_centres
 
     P = texel_centres(rig, sc.samples[1])[extract_window(rig, sc, sc.samples[1])].reshape(-1, 3)  # the extract
     L, _ = instrument_pose(rig, sc, Q, "light")
@@ -305,14 +305,14 @@ def test_supersampled_truth_is_the_rendered_mean(scene, rig, jit_variant):
 
     from pipeline.grid import holder_grid
     from pipeline.rectify import rectify
-    from twin.optics import instrument_pose, rvec_tvec
+    from twin.simulator.optics import instrument_pose, rvec_tvec
 
     sc = replace(scene, max_depth=2)
     q = np.radians([0.0, 80.9, 90.0, 80.9])
     img = R.render_radiance(sc, rig, q, scale=1 / 8, spp=16, seed=3, variant=jit_variant, lens=False)
     cam = camera_model(rig, sc, 1 / 8)
     C, Rw = camera_pose(rig, sc, q)
-    from twin.physical import load_physical
+    from twin.planner.physical import load_physical
 
     g = holder_grid(rig, load_physical(sc.physical))
     h = np.zeros(g.shape)
@@ -388,7 +388,7 @@ def test_rendered_frame_targets_sit_at_their_truth(scene, rig, variant):
 def test_led_flat_field_over_the_holder(scene, rig):
     """On a plane facing the LED at 757 mm, the irradiance over the holder (frame outer square)
     stays within +-2.5 % of its mean (thesis Fig. 3.3, rig.light.flat_field_tolerance)."""
-    from twin.optics import instrument_pose
+    from twin.simulator.optics import instrument_pose
 
     q = np.radians([0, 60, 180, 40])
     L, Rl = instrument_pose(rig, scene, q, "light")
@@ -404,7 +404,7 @@ def test_led_flat_field_over_the_holder(scene, rig):
 def test_samples_and_targets_region(scene, rig):
     import dataclasses
 
-    from twin.optics import region_mask
+    from twin.simulator.optics import region_mask
 
     q = np.radians([0, 90, 180, 45])
     cam = camera_model(rig, scene, 1 / 32)
@@ -425,8 +425,8 @@ def test_region_holds_every_extracted_texel(scene, rig, el_deg):
     lie inside it (a corduroy ridge's top moves up to its height across the view in the image,
     0.6 mm = 2.6 px at scale 1/4: more than the 2 px margin), and the slots' borders outside
     the extracts are not rendered."""
-    from twin.optics import project, region_mask
-    from twin.scene import extract_window, texel_centres
+    from twin.simulator.optics import project, region_mask
+    from twin.simulator.scene import extract_window, texel_centres
 
     q = np.radians([30.0, el_deg, 210.0, 45.0])
     cam = camera_model(rig, scene, 1 / 4)

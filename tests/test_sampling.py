@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from twin.errors import RigTwinError
-from twin.sampling import disk_grid_hemisphere, fibonacci_hemisphere, make_pattern, read_directions
+from twin.planner.sampling import disk_grid_hemisphere, fibonacci_hemisphere, make_pattern, read_directions
 
 
 def test_fibonacci_thesis_count():

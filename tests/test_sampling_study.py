@@ -13,8 +13,8 @@ import pytest
 from pipeline.btf import dataset as D
 from pipeline.btf import sampling_study as SS
 from twin.errors import RigTwinError
-from twin.rig import DEFAULT_RIG, load_rig
-from twin.scene import DEFAULT_SCENE
+from twin.planner.rig import DEFAULT_RIG, load_rig
+from twin.simulator.scene import DEFAULT_SCENE
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from scenes.procedural import GENERATORS
-from twin.scene import (DEFAULT_SCENE, MAP_NAMES, SceneError, colorchecker_layout, frame_targets, load_scene,
+from twin.simulator.scene import (DEFAULT_SCENE, MAP_NAMES, SceneError, colorchecker_layout, frame_targets, load_scene,
                         scene_from_dict, slot_placement, target_poses)
 
 
@@ -128,7 +128,7 @@ def test_bad_scene_names_file_and_field(tmp_path, over, field):
 def physical_with(tmp_path, extract_mm=40, **top):
     """A copy of the default physical description with the holder's extract (and top-level
     fields) replaced; returns its path."""
-    from twin.physical import DEFAULT_PHYSICAL
+    from twin.planner.physical import DEFAULT_PHYSICAL
 
     d = yaml.safe_load(DEFAULT_PHYSICAL.read_text())
     d["holder"]["extract_mm"] = extract_mm
@@ -141,7 +141,7 @@ def physical_with(tmp_path, extract_mm=40, **top):
 def test_extract_window(tmp_path, rig):
     """The extract (the physical description's) is centred, whole-texel and of the grid's
     parity; one wider than the 50 mm slot is refused naming the field; null keeps the whole grid."""
-    from twin.scene import extract_window
+    from twin.simulator.scene import extract_window
 
     def scene(mm, n):
         p = tmp_path / "e.yaml"
@@ -168,7 +168,7 @@ def test_extract_window(tmp_path, rig):
     ("processing", {"texel_spacing_mm": 0}, "processing.texel_spacing_mm"),
 ])
 def test_bad_physical_description_names_file_and_field(tmp_path, section, value, field):
-    from twin.physical import PhysicalError, load_physical
+    from twin.planner.physical import PhysicalError, load_physical
 
     p = physical_with(tmp_path, **{section: value})
     with pytest.raises(PhysicalError) as e:
@@ -225,7 +225,7 @@ def test_colorchecker_spectra_match_colour_reference(default):
     expected, so the bound is 2.5 at most and 1.2 for the median)."""
     import colour
 
-    from twin.render import colorchecker_spectra, spectrum_xyz
+    from twin.simulator.render import colorchecker_spectra, spectrum_xyz
 
     wl, refl = colorchecker_spectra(default.colorchecker.reference)
     assert refl.shape[0] == 24 and colorchecker_layout(default).shape == (24, 2)

@@ -16,7 +16,7 @@ import pytest
 from scipy import stats
 
 from twin.errors import RigTwinError
-from twin.sensor import REFERENCE_LED_IRRADIANCE, XYZ_FROM_REC709, SensorModel
+from twin.simulator.sensor import REFERENCE_LED_IRRADIANCE, XYZ_FROM_REC709, SensorModel
 
 ALPHA = 1e-3
 SHAPE = (64, 96)

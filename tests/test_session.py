@@ -184,7 +184,7 @@ def test_real_path_gphoto2_stand_in_on_the_emulated_bus(tmp_path):
     twin's photo of each shot, under a name of its own, no sidecar, a big-endian TIFF/EP raw
     named .CR2) shoot a session with its calibration stages; `rigtwin process` takes it with
     no scene anywhere and `rigtwin evaluate` scores it against the twin's truth."""
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     plan = plan_with_calibration(tmp_path / "plan", n_views=3, n_lights=2)
     src = tmp_path / "twin"  # the twin's photos the stand-in camera hands out

@@ -3,7 +3,7 @@ import dataclasses
 
 import pytest
 
-from twin.timeline import build_timeline, configuration_shooting_s, stack_time
+from twin.planner.timeline import build_timeline, configuration_shooting_s, stack_time
 
 
 def test_stack_time_hand_checked():

@@ -139,7 +139,7 @@ def test_verdict_separates_regressions_inherent_limits_and_broken_protocols():
     """Feature: a figure above what the preset reaches fails; within it but above what a capture
     needs warns; a collision or a timeline 12 % off fails; the verdict is the worst check."""
     from rigtwin.verdict import CAPTURE_BOUNDS, PRESET_BOUNDS, verdict
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     rig = load_rig()
     good = {name: 0.5 * min(cap, PRESET_BOUNDS["ci"][name]) for name, _, _, cap, _ in CAPTURE_BOUNDS}
@@ -162,7 +162,7 @@ def test_verdict_separates_regressions_inherent_limits_and_broken_protocols():
 
 def test_verdict_takes_threshold_bounds_for_figures_and_extra_checks():
     from rigtwin.verdict import verdict
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     s = _summary()
     th = {"reproj_rms_px": {"max": 0.01}, "collisions": {"max": 0}}
@@ -180,7 +180,7 @@ def test_report_opens_with_the_verdict_table_every_figure_with_its_bound():
 
     from rigtwin.validate_report import COLOURS, verdict_html
     from rigtwin.verdict import verdict
-    from twin.rig import load_rig
+    from twin.planner.rig import load_rig
 
     s = _summary()
     v = verdict(s, load_rig())

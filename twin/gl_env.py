@@ -3,7 +3,7 @@
 MuJoCo picks its OpenGL backend when ``mujoco`` is first imported, from ``MUJOCO_GL``. No
 library module sets it (importing a package changes no environment variable): the entry points
 (the ``rigtwin`` program, tests/conftest.py) call ``set_default_gl_backend`` before anything
-imports mujoco. Without it, MuJoCo's own default applies and ``twin.mjcf.render_rig_png``
+imports mujoco. Without it, MuJoCo's own default applies and ``twin.planner.mjcf.render_rig_png``
 raises a RigTwinError where no backend works.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What the HTML pages share (twin.plan_report, pipeline.eval_report, rigtwin.validate_report):
+"""What the HTML pages share (twin.planner.plan_report, pipeline.eval_report, rigtwin.validate_report):
 numbers as table text, matplotlib figures and PNG files inlined as base64, escaping, the short
 page head and table rows. Plain strings in, HTML strings out; matplotlib is imported only by the
 figure helpers."""

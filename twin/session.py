@@ -116,7 +116,7 @@ def check_plan_joints(plan: dict, path) -> None:
     """SessionError naming the configuration or calibration stage and the joint of ``plan``
     (plan.json's dict, read from ``path``) whose planned value is not a finite number (json reads
     NaN and Infinity): checked before any motion or rendering."""
-    from twin.rig import JOINT_NAMES
+    from twin.planner.rig import JOINT_NAMES
 
     units = [("configuration", u) for u in plan.get("configurations") or ()]
     units += [("calibration stage", u) for u in plan.get("calibration_stages") or ()]

@@ -1,6 +1,6 @@
 """One reader for the YAML descriptions (rig, scene): walks a mapping, converts units, and
 names the source file and the dotted field in every error. Each description subclasses it
-with its own error class (twin.rig.RigError, twin.scene.SceneError)."""
+with its own error class (twin.planner.rig.RigError, twin.simulator.scene.SceneError)."""
 from __future__ import annotations
 
 import math

@@ -263,7 +263,7 @@ def load_truth_capture(capture_dir, sample: int = 0, window=None) -> BTFData:
         recs = json.loads((truth / "configurations.json").read_text())
     except OSError as e:
         raise RigTwinError(f"{truth / 'configurations.json'}: {e.strerror}") from None
-    from twin.kinematics import directions_from_joints
+    from twin.planner.kinematics import directions_from_joints
 
     vals, Ls, Vs = [], [], []
     for rec in recs:

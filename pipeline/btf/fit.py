@@ -255,9 +255,9 @@ def truth_source(scene_path, sample: int = 0, pattern: str = "thesis", crop: int
                  pattern_options: dict | None = None) -> D.BTFData:
     """BTFData from the twin's truth: scene YAML, sample index, a twin sampling pattern's
     configurations (pattern_configurations), the centred crop x crop texels."""
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
-    from twin.scene import load_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
+    from twin.simulator.scene import load_scene
 
     from .truth import crop_window
 

@@ -1,7 +1,7 @@
 """What a renderer needs from the project's BTF outputs, as plain arrays: the front
 ``load_render_model(path)`` reads a BTF_DIR (sampled BTF), a PCA model (``pca.npz`` of
 ``rigtwin fit --model pca``) or an exported neural model (``decoder.npz``, ``latents.exr``,
-``whitening.exr``, ``model.json``) and returns a ``RenderModel``; ``twin.btf_bsdf`` turns it
+``whitening.exr``, ``model.json``) and returns a ``RenderModel``; ``twin.simulator.btf_bsdf`` turns it
 into the Mitsuba ``btf`` BSDF.
 
 Angular interpolation inside a render kernel: barycentric on the Delaunay triangulation of the
@@ -193,7 +193,7 @@ class AngularTables:
 
 
 def _lookup_np(t: BaryTable, set_index, q):
-    """numpy twin of twin.btf_bsdf's kernel lookup: (idx (Q, 3), w (Q, 3))."""
+    """numpy twin of twin.simulator.btf_bsdf's kernel lookup: (idx (Q, 3), w (Q, 3))."""
     q = np.asarray(q, float)
     h = 2 * t.extent / t.grid
     ix = np.clip(np.floor((q[:, 0] + t.extent) / h), 0, t.grid - 1).astype(int)

@@ -72,12 +72,12 @@ def _save_figure(fig, path):
 
 def nested_pattern(n_views: int, min_elevation: float = math.radians(5.0), pool: int = NESTED_POOL,
                    light_azimuth_offset_deg: float = 90.0):
-    """Views: the first n_views of a farthest-point order (twin.sampling.farthest_point_order,
+    """Views: the first n_views of a farthest-point order (twin.planner.sampling.farthest_point_order,
     from the zenith-most point) over ``pool`` Fibonacci points at or above ``min_elevation``;
     lights: the same over a Fibonacci pool rotated by ``light_azimuth_offset_deg`` (as the thesis
     pattern, so lights do not coincide with views). Every view has every light, so the pattern
     for n contains the pattern for any m < n."""
-    from twin.sampling import Pattern, farthest_point_order, fibonacci_hemisphere
+    from twin.planner.sampling import Pattern, farthest_point_order, fibonacci_hemisphere
 
     def pick(offset):
         p = fibonacci_hemisphere(pool, math.radians(offset))
@@ -90,7 +90,7 @@ def nested_pattern(n_views: int, min_elevation: float = math.radians(5.0), pool:
                     f"points above {math.degrees(min_elevation):g} deg (lights rotated {light_azimuth_offset_deg:g} deg)"])
 
 
-STUDY_PATTERNS = ("nested", "grid_rotated")  # patterns of this study beside twin.sampling.PATTERNS
+STUDY_PATTERNS = ("nested", "grid_rotated")  # patterns of this study beside twin.planner.sampling.PATTERNS
 GRID_ROTATION_DEG = 45.0  # grid_rotated: the light grid turned so that no light is a view's mirror direction
 
 
@@ -99,7 +99,7 @@ def pattern_for(name: str, n_views: int, rig=None):
     n_views points for views and lights; grid takes the square grid with about n_views points in
     the disk (grid_n = round(sqrt(4 n / pi))); grid_rotated the same with the light grid rotated
     by GRID_ROTATION_DEG."""
-    from twin.sampling import make_pattern
+    from twin.planner.sampling import make_pattern
 
     if n_views < 1:
         raise RigTwinError(f"--views: counts must be >= 1, got {n_views}")
@@ -116,16 +116,16 @@ def pattern_for(name: str, n_views: int, rig=None):
 
 
 def estimate_hours(rig, light, view) -> dict:
-    """Cheap capture-time estimate (documented stand-in for twin.plan.make_plan): branch-0 joints
+    """Cheap capture-time estimate (documented stand-in for twin.planner.plan.make_plan): branch-0 joints
     q = (az_v, el_v, az_l, el_l), configurations in view-major order (views by azimuth,
     lights by azimuth), each move's phase-synchronised jerk-limited duration
-    (twin.motion.phase_sync_duration), no collision sweeps or detours; the timeline
-    (shooting, settle, download overlap, calibration) is twin.timeline.build_timeline's. The
+    (twin.planner.motion.phase_sync_duration), no collision sweeps or detours; the timeline
+    (shooting, settle, download overlap, calibration) is twin.planner.timeline.build_timeline's. The
     plan's TSP order shortens the motion, so this overestimates the motion part; shooting
     dominates (thesis plan: 0.7 h of 13 h is motion)."""
-    from twin.kinematics import angles_from_direction
-    from twin.motion import phase_sync_duration
-    from twin.timeline import build_timeline
+    from twin.planner.kinematics import angles_from_direction
+    from twin.planner.motion import phase_sync_duration
+    from twin.planner.timeline import build_timeline
 
     azv, elv = angles_from_direction(view)
     azl, ell = angles_from_direction(light)
@@ -139,7 +139,7 @@ def estimate_hours(rig, light, view) -> dict:
 
 
 def plan_hours(rig, pattern) -> dict:
-    from twin.plan import make_plan
+    from twin.planner.plan import make_plan
 
     t0 = time.perf_counter()
     res = make_plan(rig, pattern, progress=False)
@@ -233,7 +233,7 @@ def control_scene(scene_path, seed: int | None = None):
     a Lambertian and a flat, uniform glossy sample; slots 0 and 1)."""
     import yaml
 
-    from twin.scene import scene_from_dict
+    from twin.simulator.scene import scene_from_dict
 
     base = yaml.safe_load(Path(scene_path).read_text())
     d = dict(base)
@@ -257,8 +257,8 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
     directions to values, whatever the pattern) and takes ``warm_steps`` steps instead of
     ``steps``; None: every row a fresh fit of ``steps``. ``divide_cosine`` False: the models see
     the reflectance itself (the study before issue 25, for comparison). Writes OUT/sampling.json, sampling.png."""
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.scene import load_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.simulator.scene import load_scene
 
     from .truth import crop_window
 
@@ -337,7 +337,7 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
         bar.close()
     result = {"scene": scene_name, "samples": samples, "materials": [scene.samples[s].name for s in samples], "crop": crop,
               "n_reference_pairs": n_reference, "seed": seed, "hours_method": hours,
-              "hours_note": estimate_hours.__doc__.split("\n\n")[0] if hours == "estimate" else "twin.plan.make_plan",
+              "hours_note": estimate_hours.__doc__.split("\n\n")[0] if hours == "estimate" else "twin.planner.plan.make_plan",
               "error": "relative RMS at the reference pairs, RMS(est - true) / RMS(true) (as evaluate reports reflectance)",
               "bands_note": "bands of the lower elevation of the (light, view) pair, degrees",
               "worst_fraction": WORST_FRACTION, "divide_cosine": divide_cosine, "neural": {"steps": steps, "warm_steps": warm_steps},

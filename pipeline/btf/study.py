@@ -96,9 +96,9 @@ def angular_study(scene_path, out_dir, *, sample: int = 0, crop: int = 32, steps
     """Thesis 4.3: train on 80 % of the thesis pattern's configurations, evaluate the held-out
     20 % with each interpolation of the sampled BTF, PCA(8) + each interpolation and the neural
     model; angular plot of one texel (Fig. 4.11). Writes OUT/angular.json, OUT/angular.png."""
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
-    from twin.scene import load_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
+    from twin.simulator.scene import load_scene
 
     from . import neural as N
     from .truth import crop_window
@@ -180,7 +180,7 @@ def material_variants(n_per_kind: int = 3, seed: int = 0):
 
 
 def _material_scene(base_yaml: dict, sample: dict, seed: int):
-    from twin.scene import scene_from_dict
+    from twin.simulator.scene import scene_from_dict
 
     d = dict(base_yaml)
     d["seed"] = int(seed)
@@ -197,9 +197,9 @@ def unified_study(scene_path, out_dir, *, crop: int = 24, n_per_kind: int = 3, s
     OUT/unified.json, OUT/unified_fractions.png, OUT/unified.pt."""
     import yaml
 
-    from twin.rig import DEFAULT_RIG, load_rig
-    from twin.sampling import make_pattern
-    from twin.scene import load_scene
+    from twin.planner.rig import DEFAULT_RIG, load_rig
+    from twin.planner.sampling import make_pattern
+    from twin.simulator.scene import load_scene
 
     from . import neural as N
     from . import unified as U

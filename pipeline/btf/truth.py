@@ -1,6 +1,6 @@
 """The twin's true ABRDFs on a crop of texels for arbitrary (light, view) pairs.
 
-``twin.render.true_reflectance`` evaluates one joint vector on a sample's extract (41,616
+``twin.simulator.render.true_reflectance`` evaluates one joint vector on a sample's extract (41,616
 texels; 65,536 for a whole slot, about 0.36 s a call on this machine), with the directions
 towards the instruments' true positions (finite distance, mechanical offsets). The models here
 need thousands of pairs on a few thousand texels, with the exact directions the model is given:
@@ -30,8 +30,8 @@ def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chu
     column slice on the sample's n x n grid, default all) of ``scene.samples[sample]`` for the P
     pairs (light_dirs[p], view_dirs[p]) (unit vectors, world frame, pointing away from the
     surface). ``chunk`` bounds the evaluations per Dr.Jit call (memory)."""
-    from twin import render
-    from twin.scene import slot_placement
+    from twin.simulator import render
+    from twin.simulator.scene import slot_placement
 
     L = np.asarray(light_dirs, float).reshape(-1, 3)
     V = np.asarray(view_dirs, float).reshape(-1, 3)

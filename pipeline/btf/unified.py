@@ -486,7 +486,7 @@ def spread_subset(light, view, n: int, start: int = 0) -> np.ndarray:
         raise RigTwinError(f"spread_subset: n ({n}) must be in 1..{len(x)}")
     if not 0 <= start < len(x):
         raise RigTwinError(f"spread_subset: start ({start}) must be in 0..{len(x) - 1}")
-    from twin.sampling import farthest_point_order
+    from twin.planner.sampling import farthest_point_order
 
     return np.sort(np.array(farthest_point_order(x, n, start)))
 

@@ -1,0 +1,113 @@
+"""Swept arrivals kept on disk between runs of the planner, so that re-planning after a small edit
+(another budget, bracket or calibration setting, a few directions added or removed) sweeps only
+the moves it has not swept before.
+
+One JSON file per key, ``<cache>/arrivals/<key>.json``; the key hashes everything an arrival's
+sweep depends on: the rig (its sha256 covers geometry, limits and safety margin), the MuJoCo
+version and the source of the modules that compile the model, time the moves and sweep them. An
+edit of any of them starts a new file. Each entry holds the arrival's waypoints and its
+segments' SegmentSweeps, exact (JSON keeps every float64); the Ruckig moves are rebuilt from the
+waypoints when they are needed. The file is written to a temporary name and renamed, so a plan
+interrupted while saving leaves the previous file; an unreadable or foreign file is ignored (and
+replaced at the next save).
+
+Where: ``$RIGTWIN_CACHE`` if set (``off`` disables the cache), else ``$XDG_CACHE_HOME/rigtwin``,
+else ``~/.cache/rigtwin``.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+FORMAT = 1
+# entries written per key: the latest plan's arrivals first, then the older ones (about 0.3 kB
+# each; the thesis plan sweeps about 3,000)
+MAX_ENTRIES = 20_000
+# the modules whose code decides an arrival: the model (mjcf, collision), the move durations
+# (motion) and the detour search (arrivals)
+CODE = ("mjcf.py", "collision.py", "motion.py", "arrivals.py")
+
+
+def cache_dir() -> Path | None:
+    """The cache folder, or None when ``RIGTWIN_CACHE=off``."""
+    env = os.environ.get("RIGTWIN_CACHE")
+    if env:
+        return None if env.lower() == "off" else Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "rigtwin"
+
+
+def cache_key(rig) -> str:
+    import mujoco
+
+    h = hashlib.sha256(f"{FORMAT} {rig.sha256} mujoco {mujoco.__version__}".encode())
+    here = Path(__file__).resolve().parent
+    for name in CODE:
+        h.update((here / name).read_bytes())
+    return h.hexdigest()[:32]
+
+
+def cache_file(rig) -> Path | None:
+    d = cache_dir()
+    return None if d is None else d / "arrivals" / f"{cache_key(rig)}.json"
+
+
+def _sweep_json(sw) -> list:
+    return [sw.n_collisions, None if sw.first is None else [sw.first[0], list(sw.first[1]), sw.first[2]],
+            sw.min_clearance_m, sw.min_clearance_s, sw.n_samples, sw.n_exact]
+
+
+def _sweep(v):
+    from twin.planner.collision import SegmentSweep
+
+    first = None if v[1] is None else (float(v[1][0]), (str(v[1][1][0]), str(v[1][1][1])), float(v[1][2]))
+    return SegmentSweep(int(v[0]), first, float(v[2]), None if v[3] is None else float(v[3]), int(v[4]), int(v[5]))
+
+
+def load(rig, gen) -> dict:
+    """{(q_from bytes, q_to bytes): Arrival} from the rig's cache file; {} when there is none or it
+    cannot be read."""
+    import numpy as np
+
+    from twin.planner.arrivals import Arrival
+
+    path = cache_file(rig)
+    if path is None or not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+        if data.get("format") != FORMAT or data.get("key") != path.stem:
+            return {}
+        out = {}
+        for e in data["arrivals"]:
+            pts = [np.array(p, float) for p in e["points"]]
+            arr = Arrival(gen, pts, [_sweep(v) for v in e["sweeps"]], bool(e["detour"]), bool(e["clear"]))
+            out[(np.array(e["from"], float).tobytes(), np.array(e["to"], float).tobytes())] = arr
+        return out
+    except (OSError, ValueError, KeyError, TypeError, IndexError):  # half-read, foreign or damaged
+        return {}
+
+
+def save(rig, cache: dict, first=()):
+    """Write the arrivals of ``cache`` (those keyed in ``first`` before the others, up to
+    MAX_ENTRIES) to the rig's cache file; a folder that cannot be written is left alone."""
+    import numpy as np
+
+    from twin.fileio import write_text
+
+    path = cache_file(rig)
+    if path is None:
+        return
+    keys = list(dict.fromkeys([*first, *cache]))[:MAX_ENTRIES]
+    rows = []
+    for k in keys:
+        arr = cache[k]
+        rows.append({"from": np.frombuffer(k[0]).tolist(), "to": np.frombuffer(k[1]).tolist(),
+                     "points": [p.tolist() for p in arr.points], "sweeps": [_sweep_json(s) for s in arr.sweeps],
+                     "detour": arr.detour, "clear": arr.clear})
+    try:
+        write_text(path, json.dumps({"format": FORMAT, "key": path.stem, "arrivals": rows}, allow_nan=False))
+    except (OSError, ValueError):  # a read-only or full disk; a value JSON cannot hold: no cache
+        pass

@@ -1,0 +1,211 @@
+"""The rig's physical description: holder, frame targets, calibration objects, LED spectrum, the
+camera's datasheet noise and the output texel spacing (``rig_models/<rig>/physical.yaml``).
+
+This is what a rig owner knows and writes down, apart from the twin's truth: ``rigtwin process``
+reads it (with the session and rig.yaml) and nothing of the twin's scene; the twin's scene files
+refer to it (``physical:``) and take these values from it. ``load_physical(path)`` validates the
+YAML into frozen dataclasses in SI units; every error names the file and the dotted field.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from twin.errors import RigTwinError
+from twin.yamlread import YamlReader, read_yaml
+
+MM = 1e-3
+DEFAULT_PHYSICAL = Path(__file__).resolve().parents[2] / "rig_models" / "ucl_gonio" / "physical.yaml"
+# the scene fields the physical description holds (a scene file that repeats one is refused)
+PHYSICAL_SCENE_FIELDS = {
+    "extract_mm": None,
+    "frame": ("lip_mm", "targets"),
+    "colorchecker": ("reference", "patch_mm", "pitch_mm"),
+    "spectralon": ("albedo", "size_mm"),
+    "target": ("pattern", "spacing_mm", "diameter_mm", "margin_mm", "distance_mm"),
+    "led": ("spectrum",),
+}
+
+
+class PhysicalError(RigTwinError):
+    """A physical description that is missing a field or holds a bad value."""
+
+
+class _Reader(YamlReader):
+    error = PhysicalError
+
+
+@dataclass(frozen=True)
+class FrameTargets:
+    lip: float  # m, frame top face above the sample plane
+    distance: float  # m, holder centre to each side's row of ellipses
+    offsets: tuple  # m, ellipse centres along each side
+    semi_axes: tuple  # m, (along, across the side)
+    rgb: tuple  # paint reflectance, linear Rec.709
+
+    def points(self) -> np.ndarray:
+        """(12, 3) world centres of the ellipses on the frame's top face, side by side
+        counter-clockwise from +x (3 per side, along the side's counter-clockwise direction)."""
+        out = []
+        for k in range(4):
+            a = k * math.pi / 2
+            nrm, tng = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+            for o in self.offsets:
+                xy = nrm * self.distance + tng * o
+                out.append([xy[0], xy[1], self.lip])
+        return np.array(out)
+
+
+@dataclass(frozen=True)
+class ColorChecker:
+    reference: str  # key of colour.SDS_COLOURCHECKERS
+    patch: float  # m
+    pitch: float  # m
+
+
+@dataclass(frozen=True)
+class Spectralon:
+    albedo: float
+    size: float  # m, side of the square plate centred in the holder
+
+
+@dataclass(frozen=True)
+class CirclesTarget:
+    pattern: tuple  # (points per row, rows)
+    spacing: float  # m
+    diameter: float  # m
+    margin: float  # m
+    distance: tuple  # m, (near, far) board-centre depth from the camera
+
+
+@dataclass(frozen=True)
+class CameraDatasheet:
+    saturation_e: float  # e- at the white level, base ISO, native pixel
+    read_noise_e: float  # e- rms at base ISO, native pixel
+    read_noise_floor_e: float  # e- rms pre-amplifier part
+    base_iso: float
+
+
+@dataclass(frozen=True)
+class Physical:
+    source: str
+    sha256: str
+    name: str
+    slots: tuple  # loaded slot numbers, ascending
+    slot_names: tuple  # one per slot
+    extract: float | None  # m, side of the extracted square (None: the whole slot)
+    frame: FrameTargets
+    colorchecker: ColorChecker
+    spectralon: Spectralon
+    target: CirclesTarget
+    led_spectrum: str
+    camera: CameraDatasheet
+    texel_spacing: float  # m
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "sha256": self.sha256, "name": self.name}
+
+
+def _parse(data, source: str, check_names: bool = True) -> dict:
+    if check_names:
+        import colour
+
+        references, illuminants = tuple(colour.SDS_COLOURCHECKERS), colour.SDS_ILLUMINANTS
+    top = _Reader(data, "", source)
+    top.check_keys({"name", "holder", "frame", "colorchecker", "spectralon", "target", "led", "camera_datasheet",
+                    "processing"})
+    h = top.sub("holder")
+    h.check_keys({"slots", "extract_mm"})
+    sl = h.get("slots", None)
+    if not isinstance(sl, list) or not 1 <= len(sl) <= 4:
+        h.fail("slots", f"expected a list of 1 to 4 slots, got {sl!r}")
+    slots, names = [], []
+    for i, s in enumerate(sl):
+        r = _Reader(s, f"holder.slots[{i}]", source)
+        r.check_keys({"slot", "name"})
+        slots.append(r.int("slot", lo=0, hi=3))
+        names.append(r.str("name", default=f"slot {slots[-1]}"))
+    if len(set(slots)) != len(slots) or slots != sorted(slots):
+        h.fail("slots", f"slot numbers must be distinct and ascending, got {slots}")
+    extract = None if h.get("extract_mm", None) is None else h.num("extract_mm", MM, positive=True)
+    f = top.sub("frame")
+    f.check_keys({"lip_mm", "targets"})
+    ft = f.sub("targets")
+    ft.check_keys({"distance_mm", "offsets_mm", "semi_axes_mm", "rgb"})
+    frame = FrameTargets(f.num("lip_mm", MM, nonneg=True), ft.num("distance_mm", MM, positive=True),
+                         ft.nums("offsets_mm", 3, MM), ft.nums("semi_axes_mm", 2, MM, lo=0.01),
+                         ft.nums("rgb", 3, lo=0, hi=1))
+    cc = top.sub("colorchecker")
+    cc.check_keys({"reference", "patch_mm", "pitch_mm"})
+    ccs = ColorChecker(cc.str("reference", choices=references if check_names else None),
+                       cc.num("patch_mm", MM, positive=True), cc.num("pitch_mm", MM, positive=True))
+    if ccs.pitch <= ccs.patch:
+        cc.fail("pitch_mm", "must exceed patch_mm")
+    sp = top.sub("spectralon")
+    sp.check_keys({"albedo", "size_mm"})
+    spec = Spectralon(sp.num("albedo", lo=0, hi=1), sp.num("size_mm", MM, positive=True))
+    t = top.sub("target")
+    t.check_keys({"pattern", "spacing_mm", "diameter_mm", "margin_mm", "distance_mm"})
+    pattern = t.get("pattern", None)
+    if (not isinstance(pattern, list) or len(pattern) != 2
+            or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 2 for x in pattern)):
+        t.fail("pattern", f"expected [points per row, rows], two integers >= 2, got {pattern!r}")
+    spacing, diameter = t.num("spacing_mm", MM, positive=True), t.num("diameter_mm", MM, positive=True)
+    if diameter >= spacing * math.sqrt(2):
+        t.fail("diameter_mm", "circles overlap: must be below spacing_mm * sqrt(2)")
+    d_range = t.nums("distance_mm", 2, MM, lo=100.0)
+    if d_range[0] > d_range[1]:
+        t.fail("distance_mm", "expected [near, far]")
+    target = CirclesTarget(tuple(pattern), spacing, diameter, t.num("margin_mm", MM, positive=True), d_range)
+    le = top.sub("led")
+    le.check_keys({"spectrum"})
+    spectrum = le.str("spectrum")
+    if check_names and spectrum not in illuminants:
+        le.fail("spectrum", f"unknown illuminant {spectrum!r} (colour.SDS_ILLUMINANTS, e.g. LED-B4, D65)")
+    cd = top.sub("camera_datasheet")
+    cd.check_keys({"saturation_e", "read_noise_e", "read_noise_floor_e", "base_iso"})
+    cam = CameraDatasheet(cd.num("saturation_e", positive=True), cd.num("read_noise_e", positive=True),
+                          cd.num("read_noise_floor_e", nonneg=True), cd.num("base_iso", positive=True))
+    if cam.read_noise_floor_e > cam.read_noise_e:
+        cd.fail("read_noise_floor_e", "must not exceed read_noise_e")
+    pr = top.sub("processing")
+    pr.check_keys({"texel_spacing_mm"})
+    return dict(name=top.str("name", default=Path(source).stem), slots=tuple(slots), slot_names=tuple(names),
+                extract=extract, frame=frame, colorchecker=ccs, spectralon=spec, target=target, led_spectrum=spectrum,
+                camera=cam, texel_spacing=pr.num("texel_spacing_mm", MM, positive=True))
+
+
+def read_physical_yaml(path) -> tuple:
+    """(bytes, parsed YAML) of a physical description; PhysicalError naming the file."""
+    return read_yaml(path, "the physical description", PhysicalError)
+
+
+def load_physical(path=DEFAULT_PHYSICAL, check_names: bool = True) -> Physical:
+    """Load and validate a physical description (module docstring); ``check_names=False`` leaves
+    the ColorChecker reference and the LED spectrum names unchecked against colour's datasets
+    (for readers that use neither: the planner)."""
+    text, data = read_physical_yaml(path)
+    return Physical(source=str(Path(path).resolve()), sha256=hashlib.sha256(text).hexdigest(),
+                    **_parse(data, Path(path).name, check_names))
+
+
+def extract_offset(n: int, side: float, extract: float | None) -> int:
+    """Texels cut from each edge of an n-texel slot of ``side`` metres to leave the centred
+    extract of side ``extract`` (rounded to whole texels of n's parity); 0 without an extract."""
+    if extract is None:
+        return 0
+    if extract > side * (1 + 1e-9):
+        raise PhysicalError(f"extract_mm: {extract / MM:g} mm is larger than the {side / MM:g} mm sample slot")
+    return min(int(round((n - extract / (side / n)) / 2)), (n - 1) // 2)
+
+
+def physical_for_rig(rig) -> Path:
+    """The physical description beside a rig description (rig_models/<rig>/physical.yaml)."""
+    p = Path(rig.source).resolve().parent / "physical.yaml"
+    if not p.is_file():
+        raise PhysicalError(f"{p}: no physical description beside {rig.source} (pass --physical FILE)")
+    return p

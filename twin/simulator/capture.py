@@ -1,0 +1,362 @@
+"""Synthetic captures: the rig's raw photos of a scene along a plan, the ground truth beside them.
+
+A session's units are the plan's calibration stages (twin.planner.calibration_plan) and its
+configurations (thesis 3.1.2). Per unit the radiance is rendered once per light of its shots
+and the sensor model makes every shot of that light from it with its own noise. ``render_unit``
+writes a unit's DNGs under temporary names into a staging folder (no sidecar); the caller
+places them in the session (twin.session.place_shot writes the sidecar, renames, and returns
+the journal's shot entry). ``rigtwin simulate`` renders every unit (dask tasks: plain dicts,
+random streams from (seed, unit) alone, so the files do not depend on the order or place
+tasks run) and writes the session with its journal; ``rigtwin run --camera twin`` calls
+``render_unit`` from the executor, unit by unit: the same bytes.
+
+Truth (SESSION_DIR/truth/, never read by the pipeline):
+  camera.json (K, dist, image_size at the scale), height_s{i}.npy (texel-spacing units, i the
+  sample's index in the physical description's holder slots), configurations/c{id:04d}.json
+  (poses, frame targets, directions), reflectance/c{id:04d}.npz (s{i}: (n, n, 3)),
+  target_views/t{k:02d}.json (camera-from-board pose), twin.json (scene hash, seed, scale, spp),
+  exposure/c{id:04d}.json (per sample: clipped and noisy shares of the bracket, twin.simulator.exposure)
+"""
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twin import fileio
+from twin.errors import RigTwinError
+
+_KIND_CODE = {"modeling": 1, "primary": 2, "dark": 3, "intrinsics": 4, "colorchecker": 5, "spectralon": 6,
+              "calib_modeling": 7, "photon_transfer": 8}
+_LIGHTING = {"ceiling": "ceiling", "led": "led", "off": "dark"}
+_SUBJECT = {"intrinsics": "target", "colorchecker": "colorchecker", "spectralon": "spectralon",
+            "photon_transfer": "spectralon", "modeling": "samples"}
+_CACHE = {}
+# rays per texel side for the true reflectance (twin.simulator.render.true_reflectance): the texel's mean,
+# not its centre; 4 x 4 brings a glossy sample's truth within 0.3 % of the renders' mean
+TRUTH_SUPERSAMPLE = 4
+
+
+def _rng(seed, kind, key) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), _KIND_CODE[kind], int(key)]))
+
+
+def _render_seed(seed, kind, key) -> int:
+    return int(np.random.SeedSequence([int(seed), _KIND_CODE[kind], int(key), 99]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+def cached_context(rig_path, scene_path, scale, iso):
+    """Rig, scene and sensor, loaded once per process (dask workers load their own)."""
+    key = (str(rig_path), str(scene_path), scale, iso)
+    if key not in _CACHE:
+        from twin.planner.rig import load_rig
+        from twin.simulator.scene import load_scene
+        from twin.simulator.sensor import SensorModel
+
+        rig = load_rig(rig_path)
+        _CACHE[key] = (rig, load_scene(scene_path), SensorModel.from_rig(rig, iso=iso, scale=scale))
+    return _CACHE[key]
+
+
+def parse_configs(spec, n_total):
+    """Subset of plan positions: None (all), 'N' (the first N), 'a:b' (a slice) or 'i,j,k' (plan ids)."""
+    if spec is None:
+        return list(range(n_total)), None
+    spec = str(spec).strip()
+    try:
+        if ":" in spec:
+            a, b = (int(x) if x else None for x in spec.split(":", 1))
+            positions = list(range(n_total))[slice(a, b)]
+            if any(x is not None and x > n_total for x in (a, b)):
+                raise RigTwinError(f"--configs {spec}: the plan has only {n_total} configurations")
+            if not positions:
+                raise RigTwinError(f"--configs {spec}: selects no configuration (the plan has {n_total})")
+            return positions, None
+        if "," in spec:
+            return None, [int(x) for x in spec.split(",") if x.strip()]
+        n = int(spec)
+    except ValueError:
+        raise RigTwinError(f"--configs: expected N, a:b or a list of ids, got {spec!r}") from None
+    if n < 1:
+        raise RigTwinError(f"--configs: expected a positive count, got {n}")
+    if n > n_total:
+        raise RigTwinError(f"--configs {n}: the plan has only {n_total} configurations")
+    return list(range(n)), None
+
+
+def unit_key(unit) -> tuple:
+    """(kind code name, integer key) of a unit: a configuration id or a calibration stage."""
+    if isinstance(unit, int):
+        return "primary", unit
+    kind = unit["kind"]
+    k = int(unit["id"].rsplit("_", 1)[1]) if unit["id"][-1].isdigit() else 0
+    return ("calib_modeling" if kind == "modeling" else kind), {"intrinsics": 100000, "colorchecker": 200005,
+                                                              "spectralon": 200006, "photon_transfer": 200008,
+                                                              "modeling": 300000}[kind] + k
+
+
+def render_unit(task) -> dict:
+    """Render one unit's shots (task: task_base fields + unit, q, shots, staging) into the staging
+    folder as DNGs without sidecars; returns {key, files (in shot order), render_s, sensor_s}."""
+    from twin.simulator.dng import write_dng
+    from twin.simulator.render import render_radiance
+
+    rig, scene, sensor = cached_context(task["rig"], task["scene"], task["scale"], task["iso"])
+    unit, shots = task["unit"], task["shots"]
+    code, key = unit_key(unit)
+    q = np.asarray(task["q"], float)
+    stage_kind = None if isinstance(unit, int) else unit["kind"]
+    subject = "samples" if stage_kind is None else _SUBJECT[stage_kind]
+    staging = Path(task["staging"])
+    staging.mkdir(parents=True, exist_ok=True)
+    timings = {"render_s": 0.0, "sensor_s": 0.0}
+    exposure = None
+    files = [None] * len(shots)
+    lights = list(dict.fromkeys(s["light"] for s in shots))  # in shooting order
+    for light in lights:
+        idx = [k for k, s in enumerate(shots) if s["light"] == light]
+        # the random streams of the configurations' states keep their kinds (modeling, primary, dark)
+        kind = {"ceiling": "modeling", "led": "primary", "off": "dark"}[light] if stage_kind is None else code
+        t0 = time.perf_counter()
+        radiance = render_radiance(scene, rig, q, lighting=_LIGHTING[light], scale=task["scale"], spp=task["spp"],
+                                   seed=_render_seed(task["seed"], kind, key + (0 if stage_kind is None else
+                                                                                   lights.index(light))),
+                                   variant=task["variant"], subject=subject,
+                                   target_view=unit.get("target_view", 0) if stage_kind else 0)
+        t1 = time.perf_counter()
+        rng = _rng(task["seed"], kind, key + (0 if stage_kind is None else 1000 * lights.index(light)))
+        if stage_kind is None and light == "led":  # the exposure check, from the radiance before noise
+            from twin.simulator.exposure import coverage_of_radiance, sample_masks
+
+            exposure = coverage_of_radiance(radiance, sample_masks(scene, rig, q, task["scale"]), sensor,
+                                            [shots[k]["exposure_s"] for k in idx], [s.name for s in scene.samples],
+                                            task["iso"])
+        cfas = sensor.shoot_stack(radiance, [shots[k]["exposure_s"] for k in idx], task["iso"], rng)
+        for k, cfa in zip(idx, cfas):
+            files[k] = str(write_dng(staging / f"{code}_{key}_{k}.dng", cfa, sensor, exposure_s=shots[k]["exposure_s"],
+                                     iso=task["iso"], sidecar=False))
+        timings["render_s"] += t1 - t0
+        timings["sensor_s"] += time.perf_counter() - t1
+    return {"key": [code, key], "files": files, "exposure": exposure, **timings}
+
+
+def task_base(rig_path, scene_path, *, scale, spp, seed, variant, iso):
+    """The fields every render task shares (plain values: tasks travel to dask workers)."""
+    return {"rig": str(rig_path), "scene": str(scene_path), "scale": scale, "spp": spp, "seed": seed,
+            "variant": variant, "iso": iso}
+
+
+# ---------------------------------------------------------------------------------------------
+# truth
+
+
+class TruthWriter:
+    """SESSION_DIR/truth/ of a twin session (module docstring): written as units are shot."""
+
+    def __init__(self, rig, scene, scale, out, supersample=TRUTH_SUPERSAMPLE, meta=None):
+        from twin.planner.physical import load_physical
+        from twin.simulator.render import camera_truth, true_heightfield
+
+        self.rig, self.scene, self.scale, self.supersample = rig, scene, scale, supersample
+        self.dir = Path(out) / "truth"
+        phys = load_physical(scene.physical) if scene.physical else None
+        slots = list(phys.slots) if phys else [s.slot for s in scene.samples]
+        # truth index i: the sample's window in the pipeline's grid (the physical holder's slots)
+        self.index = {k: slots.index(s.slot) for k, s in enumerate(scene.samples)}
+        fileio.write_json(self.dir / "camera.json", camera_truth(scene, rig, scale))
+        for k, i in self.index.items():
+            with fileio.atomic_path(self.dir / f"height_s{i}.npy") as tmp:
+                np.save(tmp, true_heightfield(scene, rig, k).astype(np.float32))
+        fileio.write_json(self.dir / "twin.json", dict(meta or {}, scene=str(scene.source), scene_sha256=scene.sha256,
+                                                       scale=scale, truth_supersample=supersample))
+
+    def unit(self, unit, q, config=None, exposure=None):
+        """Truth of one shot unit: a configuration's poses and reflectance (and its exposure
+        coverage, twin.simulator.exposure, when given), a target view's pose."""
+        from twin.simulator.render import frame_target_truth, poses_truth, true_reflectance
+        from twin.simulator.scene import target_pose
+
+        q = np.asarray(q, float)
+        if isinstance(unit, int):
+            rec = {"id": unit, "joints": q.tolist(), "view_dir": config["view_dir"], "light_dir": config["light_dir"],
+                   "poses": poses_truth(self.scene, self.rig, q),
+                   "frame_targets": frame_target_truth(self.scene, self.rig, q, self.scale)}
+            refl = {f"s{i}": true_reflectance(self.scene, self.rig, q, sample=k, supersample=self.supersample)
+                    .astype(np.float32) for k, i in self.index.items()}
+            with fileio.atomic_path(self.dir / "reflectance" / f"c{unit:04d}.npz") as tmp:
+                with open(tmp, "wb") as f:
+                    np.savez_compressed(f, **refl)
+            fileio.write_json(self.dir / "configurations" / f"c{unit:04d}.json", rec)
+            if exposure is not None:
+                fileio.write_json(self.dir / "exposure" / f"c{unit:04d}.json", exposure)
+        elif unit["kind"] == "intrinsics":
+            k = int(unit["id"].rsplit("_", 1)[1])
+            fileio.write_json(self.dir / "target_views" / f"t{k:02d}.json",
+                              {"camera_from_board": target_pose(self.scene, self.rig, unit["target_view"]).tolist()})
+
+
+def truth_records(truth_dir) -> list:
+    """The configurations' truth records of a twin session (truth/configurations/*.json), by id."""
+    d = Path(truth_dir) / "configurations"
+    if not d.is_dir():
+        raise RigTwinError(f"{truth_dir}: no configurations/ (is it a twin session's truth folder?)")
+    return [json.loads(p.read_text()) for p in sorted(d.glob("c*.json"))]
+
+
+# ---------------------------------------------------------------------------------------------
+# rigtwin simulate
+
+
+def session_units(plan, chosen, calibration=True) -> list:
+    """(unit, q, shots, config) in shooting order: the calibration stages, then the configurations."""
+    from twin.session import stage_shots
+
+    out = []
+    if calibration:
+        for st in plan.get("calibration_stages", []):
+            out.append((st, st["joints"], stage_shots(st), None))
+    return out + [(c["id"], c["joints"], None, c) for c in chosen]
+
+
+def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, scale=0.125, spp=16, configs=None, seed=0,
+             variant=None, iso=100.0, calibration=True, scheduler=None, progress=True,
+             truth_supersample=TRUTH_SUPERSAMPLE) -> dict:
+    """Render the plan's calibration stages and configurations into SESSION_DIR (twin.session
+    layout, journal included) with the truth beside it; returns the twin's record (twin.json)."""
+    from tqdm import tqdm
+
+    from twin.journal import JOURNAL, Journal
+    from twin.simulator.render import choose_variant
+    from twin.session import PLAN_COPY, SESSION, SessionError, configuration_shots, place_shot, shot_stem
+
+    t_start = time.perf_counter()
+    plan_dir, out = Path(plan_dir), Path(out_dir)
+    try:
+        plan_bytes = (plan_dir / "plan.json").read_bytes()
+        plan = json.loads(plan_bytes)
+        cfgs = plan["configurations"]
+    except (OSError, json.JSONDecodeError, KeyError) as e:
+        raise RigTwinError(f"{plan_dir / 'plan.json'}: not a readable plan ({e})") from None
+    from twin.session import check_plan_joints
+
+    check_plan_joints(plan, plan_dir / "plan.json")
+    if (out / SESSION).exists() or (out / JOURNAL).exists():
+        raise SessionError(f"{out} already holds a session: choose a new --out")
+    if rig_path is None:
+        try:
+            rig_path = json.loads((plan_dir / "plan_details.json").read_text())["rig_path"]
+        except (OSError, json.JSONDecodeError, KeyError):
+            from twin.planner.rig import DEFAULT_RIG
+
+            rig_path = DEFAULT_RIG
+    rig, scene, sensor = cached_context(rig_path, scene_path, scale, iso)
+    if rig.sha256 != plan.get("rig_sha256"):
+        raise RigTwinError(f"{plan_dir / 'plan.json'}: planned for another rig (sha256 {plan.get('rig_sha256', '?')[:12]}, "
+                           f"{rig_path} is {rig.sha256[:12]})")
+    positions, ids = parse_configs(configs, len(cfgs))
+    if ids is not None:
+        by_id = {c["id"]: c for c in cfgs}
+        missing = [i for i in ids if i not in by_id]
+        if missing:
+            raise RigTwinError(f"--configs: ids {missing} are not in the plan")
+        chosen = [by_id[i] for i in ids]
+    else:
+        chosen = [cfgs[p] for p in positions]
+    variant = choose_variant(variant)
+    base = task_base(rig_path, scene_path, scale=scale, spp=spp, seed=seed, variant=variant, iso=iso)
+    staging = out / ".staging"
+    units = session_units(plan, chosen, calibration)
+    cshots = configuration_shots(rig)
+    tasks = [dict(base, unit=u, q=q, shots=sh or cshots, staging=str(staging)) for u, q, sh, _ in units]
+    if scheduler:  # before anything is written: an address where nothing answers leaves no session behind
+        from twin.cluster import connect
+
+        client = connect(scheduler)
+    out.mkdir(parents=True, exist_ok=True)
+    fileio.write_bytes(out / PLAN_COPY, plan_bytes)
+    session = new_session_record(plan_dir, plan_bytes, rig, scene.physical)
+    session["runs"].append({"backend": "twin (rigtwin simulate)", "camera": "twin", "scene": str(scene_path),
+                            "seed": seed, "scale": scale, "spp": spp})
+    fileio.write_json(out / SESSION, session)
+
+    def bar(it, desc, total=None):
+        return tqdm(it, desc=desc, unit="unit", total=total, disable=not progress, leave=False)
+
+    t0 = time.perf_counter()
+    if scheduler:
+        with client:
+            futures = client.map(render_unit, tasks, pure=False)
+            results = [f.result() for f in bar(futures, "render (dask)")]
+    else:
+        results = [render_unit(t) for t in bar(tasks, "render")]
+    t_render = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    truth = TruthWriter(rig, scene, scale, out, truth_supersample,
+                        meta={"seed": seed, "spp": spp, "variant": variant, "iso": iso})
+    clock = 0.0
+    with Journal(out / JOURNAL) as journal:
+        for (unit, q, sh, cfg), res in bar(zip(units, results), "truth and journal", len(units)):
+            sh = sh or cshots
+            entries = []
+            for k, (f, s) in enumerate(zip(res["files"], sh)):
+                side = shot_sidecar(unit, s, iso, q, q, clock, clock + s["exposure_s"], "twin")
+                entries.append(place_shot(out, f, shot_stem(unit, k, sh), side))
+                clock += s["exposure_s"]
+            truth.unit(unit, q, cfg, exposure=res.get("exposure"))
+            journal.append(unit_record(unit, q, clock, clock, entries))
+    shutil.rmtree(staging, ignore_errors=True)
+    t_truth = time.perf_counter() - t0
+    return {"n_units": len(units), "n_configurations": len(chosen), "n_shots": sum(len(r["files"]) for r in results),
+            "image_size": [sensor.width_px, sensor.height_px], "variant": variant, "scale": scale, "spp": spp,
+            "timings": {"render_s": sum(r["render_s"] for r in results), "render_and_sensor_s": t_render,
+                        "sensor_and_write_s": sum(r["sensor_s"] for r in results), "truth_and_journal_s": t_truth,
+                        "total_s": time.perf_counter() - t_start}}
+
+
+def new_session_record(plan_dir, plan_bytes, rig, physical) -> dict:
+    """session.json of a new session: the plan (path, sha256), the rig and physical description."""
+    import datetime
+    import hashlib
+
+    from twin.planner.physical import load_physical, physical_for_rig
+
+    phys = load_physical(physical or physical_for_rig(rig))
+    return {"plan_dir": str(Path(plan_dir).resolve()), "plan_sha256": hashlib.sha256(plan_bytes).hexdigest(),
+            "rig_path": str(Path(rig.source).resolve()), "rig_sha256": rig.sha256,
+            "physical_path": phys.source, "physical_sha256": phys.sha256,
+            "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"), "runs": []}
+
+
+def shot_sidecar(unit, shot, iso, q_cmd, q_reached, t_start, t_end, camera) -> dict:
+    """The sidecar of one shot (twin.session): what the executor knows about it."""
+    is_cfg = isinstance(unit, int)
+    return {"configuration_id": unit if is_cfg else None, "stage": None if is_cfg else unit["id"],
+            "stage_kind": "configuration" if is_cfg else unit["kind"], "kind": shot["kind"], "light": shot["light"],
+            "exposure_s": float(shot["exposure_s"]), "iso": float(iso),
+            "joints": np.asarray(q_cmd, float).tolist(), "joints_reached": np.asarray(q_reached, float).tolist(),
+            "t_start_s": float(t_start), "t_end_s": float(t_end), "camera": camera}
+
+
+def unit_record(unit, q_reached, t_start, t_end, entries, operator=None) -> dict:
+    """A journal record (firmware_bridge.journal) of one completed unit."""
+    rec = {"id": unit if isinstance(unit, int) else unit["id"], "t_start": float(t_start), "t_end": float(t_end),
+           "joints_reached": np.asarray(q_reached, float).tolist(),
+           "shots": [{k: e[k] for k in ("file", "kind", "light", "exposure_s", "iso", "bytes", "sha256") if k in e}
+                     for e in entries]}
+    if not isinstance(unit, int):
+        rec["stage"] = unit["kind"]
+    if operator is not None:
+        rec["operator"] = operator
+    return rec
+
+
+def check_spp_scale(scale, spp):
+    if not (isinstance(spp, int) and spp >= 1):
+        raise RigTwinError(f"--spp must be a positive integer, got {spp}")
+    if not (math.isfinite(scale) and 0 < scale <= 1):
+        raise RigTwinError(f"--scale must lie within (0, 1], got {scale}")
