@@ -56,10 +56,9 @@ def angles_from_direction(d):
 
 
 def direction_from_arm_joints(phi, alpha) -> np.ndarray:
-    """Forward kinematics of one arm: instrument direction from (rail, inclination)."""
-    phi, alpha = np.asarray(phi, float), np.asarray(alpha, float)
-    ca = np.cos(alpha)
-    return np.stack([ca * np.cos(phi), ca * np.sin(phi), np.sin(alpha)], axis=-1)
+    """Forward kinematics of one arm: instrument direction from (rail, inclination), the rail
+    angle being the direction's azimuth and the inclination its elevation."""
+    return direction_from_angles(phi, alpha)
 
 
 def directions_from_joints(q):
