@@ -42,10 +42,18 @@ def _figures(res, total_s) -> dict:
 
 def run_plan(pattern, tsp, replan=False):
     """One plan in this process with the planner's defaults: {"first": figures} (JSON-able); the
-    baseline revision's planner is run through this function too."""
-    from twin.planner.plan import make_plan
-    from twin.planner.rig import load_rig
-    from twin.planner.sampling import make_pattern
+    baseline revision's planner is run through this function too (revisions before twin/ was
+    split into rooms have the planner at twin.plan, twin.rig, twin.sampling)."""
+    import importlib
+
+    import twin
+
+    # by the folder, not by an import: an editable install's finder resolves twin.planner in this
+    # checkout even when twin itself comes from the baseline's folder
+    room = "twin.planner" if (Path(twin.__file__).parent / "planner").is_dir() else "twin"
+    make_plan = importlib.import_module(f"{room}.plan").make_plan
+    load_rig = importlib.import_module(f"{room}.rig").load_rig
+    make_pattern = importlib.import_module(f"{room}.sampling").make_pattern
 
     t0 = time.perf_counter()
     res = make_plan(load_rig(), make_pattern(pattern), tsp_method=tsp, progress=False)
