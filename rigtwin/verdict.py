@@ -56,8 +56,14 @@ PRESET_BOUNDS = {
     "ci": {"focal_rel_err": 0.003, "principal_point_err_px": 32.0, "reproj_rms_px": 0.11, "pose_rot_err_deg": 0.35,
            "pose_trans_err_mm": 6.5, "frame_detect_failures": 5, "colour_deltaE2000_mean": 0.45,
            "reflectance_rel_rms": 0.37, "registration_rms_texel": 1.2, "height_rms_texel": 0.6},
-    "mid": {},  # not measured yet: only the capture bounds apply
-    "full": {},
+    # measured at mid on the default scene (2026-12-19): focal 1.37e-4, principal point 2.46 px,
+    # reprojection 0.037 px, pose 0.032 deg / 0.52 mm, no frame-detection failure, dE 0.278,
+    # reflectance 0.175, registration 0.546 texel, height 0.263 texel; bounds about 1.5 x those
+    # (one frame-detection failure allowed where none was measured)
+    "mid": {"focal_rel_err": 2.1e-4, "principal_point_err_px": 3.7, "reproj_rms_px": 0.056, "pose_rot_err_deg": 0.048,
+            "pose_trans_err_mm": 0.8, "frame_detect_failures": 1, "colour_deltaE2000_mean": 0.42,
+            "reflectance_rel_rms": 0.26, "registration_rms_texel": 0.82, "height_rms_texel": 0.4},
+    "full": {},  # not measured (a cluster's work: docs/experiments/validate_verdict.md): capture bounds only
 }
 
 
