@@ -184,29 +184,16 @@ class Rig:
     bus: BusSpec
     raw: dict = field(repr=False, compare=False)
 
-    @property
-    def lower(self) -> np.ndarray:
-        return np.array([j.lower for j in self.joints])
+    def per_joint(self, attr: str) -> np.ndarray:
+        """(4,) array of one field of the joints, in JOINT_NAMES order."""
+        return np.array([getattr(j, attr) for j in self.joints])
 
-    @property
-    def upper(self) -> np.ndarray:
-        return np.array([j.upper for j in self.joints])
-
-    @property
-    def vel(self) -> np.ndarray:
-        return np.array([j.vel for j in self.joints])
-
-    @property
-    def acc(self) -> np.ndarray:
-        return np.array([j.acc for j in self.joints])
-
-    @property
-    def jerk(self) -> np.ndarray:
-        return np.array([j.jerk for j in self.joints])
-
-    @property
-    def home(self) -> np.ndarray:
-        return np.array([j.home for j in self.joints])
+    lower = property(lambda self: self.per_joint("lower"), doc="(4,) lower joint limits (rad)")
+    upper = property(lambda self: self.per_joint("upper"), doc="(4,) upper joint limits (rad)")
+    vel = property(lambda self: self.per_joint("vel"), doc="(4,) velocity limits (rad/s)")
+    acc = property(lambda self: self.per_joint("acc"), doc="(4,) acceleration limits (rad/s^2)")
+    jerk = property(lambda self: self.per_joint("jerk"), doc="(4,) jerk limits (rad/s^3)")
+    home = property(lambda self: self.per_joint("home"), doc="(4,) home pose (rad)")
 
     @property
     def min_carriage_gap(self) -> float:
