@@ -146,7 +146,7 @@ def test_verdict_separates_regressions_inherent_limits_and_broken_protocols():
     v = verdict(_summary(**good), rig)
     assert v["verdict"] == "pass" and v["counts"]["fail"] == v["counts"]["warn"] == 0
     by = {c["name"]: c for c in verdict(_summary(), rig)["checks"]}
-    assert by["principal_point_err_px"]["status"] == "warn"  # 10 px: the 1/16 scale's limit, above 5 px
+    assert by["pose_trans_err_mm"]["status"] == "warn"  # 2.9 mm: the 1/16 scale's limit, above 0.1 mm
     s = _summary(**dict(good, pose_rot_err_deg=1.5 * PRESET_BOUNDS["ci"]["pose_rot_err_deg"]))
     v = verdict(s, rig)
     assert v["verdict"] == "fail" and [c["name"] for c in v["checks"] if c["status"] == "fail"] == ["pose_rot_err_deg"]
