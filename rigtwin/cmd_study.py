@@ -31,8 +31,8 @@ def add_parser(sub, name):
     p.add_argument("--target", type=float, help="sampling: target relative error for the recommendation (e.g. 0.1)")
     p.add_argument("--budget", type=float, help="sampling: capture budget in hours for the recommendation")
     p.add_argument("--warm-steps", type=int, default=300,
-                   help="sampling: steps of each neural fit after a sample's first, warm-started from the previous "
-                        "fit's decoder (0: every fit from scratch with --steps)")
+                   help="sampling: steps of each neural fit after a pattern's sparsest, warm-started from its "
+                        "previous fit's decoder and encoder convolutions (0: every fit from scratch with --steps)")
     p.add_argument("--models", default="interp,pca,neural", help="sampling: interp, pca, neural")
     p.add_argument("--hours", choices=("estimate", "plan"), default="estimate",
                    help="sampling: capture hours from a cheap estimate (default) or twin.planner.plan.make_plan (slow)")

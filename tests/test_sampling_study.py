@@ -73,6 +73,20 @@ def test_glossy_error_falls_with_density_on_nested_patterns(tmp_path, controls):
     assert all(b <= a for a, b in zip(out, out[1:])), out  # nested hulls grow
 
 
+def test_neural_warm_starts_stay_within_a_pattern(tmp_path, controls):
+    """Each pattern's sparsest neural fit is cold; its denser ones start from that pattern's
+    previous fit (decoder and encoder convolutions), never from another pattern's, whose
+    configurations the encoder sees in another order."""
+    res = _study(tmp_path, controls, 1, ("fibonacci", "nested"), (10, 20), models=("neural",), steps=40, warm_steps=20)
+    rows = sorted(res["rows"], key=lambda r: r["n_configurations"])
+    seen = set()
+    for r in rows:
+        e = r["models"]["neural8"]
+        assert e["warm_start"] == (r["pattern"] in seen), (r["pattern"], r["views_requested"])
+        assert e["steps"] == (20 if e["warm_start"] else 40)
+        seen.add(r["pattern"])
+
+
 def _mirror_configurations(L, V):
     h = L + V
     h /= np.linalg.norm(h, axis=1, keepdims=True)

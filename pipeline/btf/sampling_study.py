@@ -253,8 +253,9 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
     (relative error) and ``budget_hours``, the recommendation per sample (``recommend``).
 
     Neural rows of one sample are fitted in order of configurations; with ``warm_steps`` each
-    fit after the first starts from the previous fit's decoder (the decoder maps a latent and
-    directions to values, whatever the pattern) and takes ``warm_steps`` steps instead of
+    pattern's fits after its sparsest start from its previous (sparser) fit: the decoder (it maps
+    a latent and directions to values, whatever the pattern) and the encoder's convolutions (its
+    last layer's size is the pattern's configuration count), and take ``warm_steps`` steps instead of
     ``steps``; None: every row a fresh fit of ``steps``. ``divide_cosine`` False: the models see
     the reflectance itself (the study before issue 25, for comparison). Writes OUT/sampling.json, sampling.png."""
     from twin.planner.rig import DEFAULT_RIG, load_rig
@@ -293,7 +294,7 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
         win = crop_window(scene.samples[s].resolution, crop)
         ref = D.load_truth(scene, rig, s, rl, rv, window=win)
         material = scene.samples[s].name
-        decoder = None
+        previous = {}  # pattern name -> (decoder, encoder) state of its last neural fit
         for name, n, L, V, hrs, inside in specs:
             t0, c0 = time.perf_counter(), time.process_time()
             data = D.load_truth(scene, rig, s, L, V, window=win)
@@ -313,13 +314,17 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
             if "neural" in models:
                 from . import neural as N
 
-                warm = decoder is not None and warm_steps is not None
+                warm = name in previous and warm_steps is not None
                 N.set_determinism(seed)
                 net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=latent, steps=warm_steps if warm else steps))
                 if warm:
+                    decoder, encoder = previous[name]
                     net.decoder.load_state_dict(decoder)
+                    own = net.encoder.state_dict()  # the convolutions carry over; the last layer's size is the pattern's
+                    net.encoder.load_state_dict({k: v if v.shape == own[k].shape else own[k] for k, v in encoder.items()})
                 info = net.fit(y, L, V, np.arange(data.n_texels), seed=seed, progress=False, whitening=wh)
-                decoder = {k: v.clone() for k, v in net.decoder.state_dict().items()}
+                previous[name] = ({k: v.clone() for k, v in net.decoder.state_dict().items()},
+                                  {k: v.clone() for k, v in net.encoder.state_dict().items()})
                 z = net.encode(y)
                 e = error_summary(D.postprocess(net.decode(z, rl, rv), wh) * cos_ref, ref.values, low, inside)
                 e.update({"train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"], "steps": info["steps"],
