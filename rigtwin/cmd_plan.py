@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from rigtwin.args import image_scale
+from rigtwin.args import image_scale, nonnegative_int
 from twin.errors import RigTwinError
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.planner.sampling import PATTERNS, make_pattern
@@ -39,7 +39,7 @@ def add_parser(sub, name):
                    help="render scale of the exposure check (default 1/32: 0.2 s per configuration on 2 cores)")
     p.add_argument("--tsp", choices=("elkai", "2opt"), default="elkai", help="ordering solver (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=nonnegative_int, default=None,
                    help="processes beside this one for the swept collision checks (default: the cores less one; 0: none)")
     p.add_argument("--no-cache", action="store_true",
                    help="sweep every move again rather than reuse earlier runs' (twin.planner.arrival_cache, $RIGTWIN_CACHE)")
@@ -94,8 +94,6 @@ def run(args) -> int:
     from twin.planner.plan import make_plan
     from twin.planner.plan_report import write_plan
 
-    if args.workers is not None and args.workers < 0:
-        raise RigTwinError(f"--workers must be >= 0, got {args.workers}")
     res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty(),
                     workers=args.workers, disk_cache=not args.no_cache)
     reliability = _reliability(args, rig, res)

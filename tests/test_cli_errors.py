@@ -256,3 +256,9 @@ def test_readme_emulate_example_names_the_rig():
 
     lines = [ln for ln in (Path(__file__).parents[1] / "README.md").read_text().splitlines() if "rigtwin emulate" in ln]
     assert lines and all("--rig " in ln for ln in lines if "--link" in ln)
+
+
+def test_plan_workers_negative(capsys, tmp_path):
+    code, err = run(capsys, ["plan", "--workers", "-1", "--out", str(tmp_path / "o")])
+    assert code == 2 and len(err) == 1 and "--workers" in err[0] and "-1" in err[0]
+    assert not (tmp_path / "o").exists()
