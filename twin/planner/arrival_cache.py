@@ -1,11 +1,11 @@
 """Swept arrivals kept on disk between runs of the planner, so that re-planning after a small edit
-(another budget, bracket or calibration setting, a few directions added or removed) sweeps only
-the moves it has not swept before.
+(another budget, bracket or calibration setting; directions added or removed, though a changed
+tour brings new moves: benchmarks/plan_reuse.py) sweeps only the moves it has not swept before.
 
 One JSON file per key, ``<cache>/arrivals/<key>.json``; the key hashes everything an arrival's
 sweep depends on: the rig (its sha256 covers geometry, limits and safety margin), the MuJoCo
-version and the source of the modules that compile the model, time the moves and sweep them. An
-edit of any of them starts a new file. Each entry holds the arrival's waypoints and its
+version and the source of the modules that read the rig, compile the model, time the moves and
+sweep them. An edit of any of them starts a new file. Each entry holds the arrival's waypoints and its
 segments' SegmentSweeps, exact (JSON keeps every float64); the Ruckig moves are rebuilt from the
 waypoints when they are needed. The file is written to a temporary name and renamed, so a plan
 interrupted while saving leaves the previous file; an unreadable or foreign file is ignored (and
@@ -25,9 +25,9 @@ FORMAT = 1
 # entries written per key: the latest plan's arrivals first, then the older ones (about 0.3 kB
 # each; the thesis plan sweeps about 3,000)
 MAX_ENTRIES = 20_000
-# the modules whose code decides an arrival: the model (mjcf, collision), the move durations
-# (motion) and the detour search (arrivals)
-CODE = ("mjcf.py", "collision.py", "motion.py", "arrivals.py")
+# the modules whose code decides an arrival: the rig's reading (rig), the model (mjcf,
+# collision), the move durations (motion) and the detour search (arrivals)
+CODE = ("rig.py", "mjcf.py", "collision.py", "motion.py", "arrivals.py")
 
 
 def cache_dir() -> Path | None:
