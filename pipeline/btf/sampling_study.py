@@ -439,7 +439,8 @@ def plot_sampling(res, path):
             x.set_yscale("log")
             x.grid(alpha=0.3, which="both")
             x.set_xlabel("predicted capture hours")
-            x.legend(fontsize=5)
+            if x.get_legend_handles_labels()[0]:  # the bands' panel is empty without interpolation rows
+                x.legend(fontsize=5)
         a.set_ylabel("relative RMS at reference pairs")
         b.set_ylabel("relative RMS in the band")
     fig.suptitle("Held-out relative error against capture time (star: recommended for the target (dashed) and budget (dotted))",
