@@ -102,6 +102,10 @@ def run(args) -> int:
     res = RC.closed_loop(scene, rig, model, args.sample, configs, scale=scale, spp=args.spp, seed=args.seed,
                          parallax=args.parallax, window=window, grid=g, progress=not args.no_progress and sys.stderr.isatty(), keep_images=args.images)
     res["source"] = source
+    if not any(r["pixels"] for r in res["configurations"]):  # nothing to compare: say so, write nothing
+        raise RigTwinError(f"--scale {args.scale}: sample {args.sample} covers no pixel of any photo"
+                           + (f" (its {args.crop}^2-texel crop)" if args.truth_dense else "") + "; raise --scale"
+                           + (" or --crop" if args.truth_dense else ""))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     images = res.pop("images", None)
