@@ -388,9 +388,10 @@ def _make_plan(rig, pattern, tsp_method, progress, collider, own_collider, disk_
     # real duration in the cost matrix and the TSP is solved again (lazily, a few rounds). Large
     # patterns are ordered view by view instead, in one round.
     t0 = time.perf_counter()
-    gen = MoveGenerator.for_rig(rig)
-    cache = arrival_cache(rig, gen if disk_cache else None) if own_collider else None
-    real = Realiser(rig, configs, collider, cache)
+    real = Realiser(rig, configs, collider)
+    cache = arrival_cache(rig, real.gen if disk_cache else None) if own_collider else None
+    if cache is not None:
+        real.cache = cache
     best_run = None
     bar = tqdm(total=len(configs), desc="moves + swept check", unit="move", disable=not progress, leave=False)
     t_tsp = 0.0
