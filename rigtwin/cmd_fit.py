@@ -28,7 +28,7 @@ def add_parser(sub, name):
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--heldout", type=fraction, default=0.2, help="held-out fraction of configurations (default 0.2)")
     p.add_argument("--train-crop", type=nonnegative_int, default=32, help="train on the centred square of this side (0: all texels)")
-    p.add_argument("--steps", type=positive_int, help="optimiser steps (neural default 6000)")
+    p.add_argument("--steps", type=positive_int, help="optimiser steps (neural default: 190 passes over the training texels, at most 6000)")
     p.add_argument("--batch", type=positive_int, help="texels per step")
     p.add_argument("--lr", type=positive_float, help="learning rate")
     p.add_argument("--optimizer", choices=("adam", "sgd"), help="neural: adam (default) or sgd (thesis)")
@@ -44,9 +44,11 @@ def add_parser(sub, name):
                    help="unified: weight the encoder's input configurations by their density against this "
                         "sampling pattern of twin.planner.sampling (the one the model was trained on, e.g. thesis), for a "
                         "capture on another or an uneven pattern (not in the thesis; README)")
-    p.add_argument("--threads", type=nonnegative_int, default=1,
-                   help="neural: torch threads (default 1, the count the defaults were measured with; 0: all cores; "
-                        "the same seed and count give the same metrics, another count another trajectory)")
+    p.add_argument("--threads", type=nonnegative_int, default=0,
+                   help="neural: torch threads (default 0: all cores; the same seed and count give the same "
+                        "metrics, another count another trajectory)")
+    p.add_argument("--preview", action="store_true",
+                   help="also render the model on a draped cloth (twin.simulator.preview): MODEL_DIR/preview.png")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -121,5 +123,11 @@ def run(args) -> int:
         print(f"  fit throughput: {m['samples_per_s'] / 1e3:.0f}k texel-configurations/s on {m['threads']} thread(s)")
     for line in m.get("verdict", {}).get("lines", ()):
         print(f"  {line}")
+    if args.preview:
+        from pipeline.btf.render_model import load_render_model
+        from twin.simulator.preview import write_preview
+
+        pv = write_preview(Path(args.out) / "preview.png", load_render_model(args.out), seed=args.seed)
+        print(f"  preview: {Path(args.out).resolve() / pv['file']} (mean radiance {pv['mean_radiance']:.3g})")
     print(f"done in {time.perf_counter() - t0:.1f} s: {Path(args.out).resolve() / 'metrics.json'}")
     return 0

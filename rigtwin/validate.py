@@ -273,6 +273,43 @@ def stage_fit(s: Settings, proc):
     return run_stage("fit", s.out, inputs, work, lambda d: sha256_files([d / "metrics.json"]), s.log)
 
 
+PREVIEWS = ("sampled", "neural")
+"""the models previewed on the cloth (twin.simulator.preview) by the render_check stage"""
+
+
+def stage_render_check(s: Settings, run, proc, fit):
+    """The closed loop (issue 21): the twin photographs the fitted neural model (the `btf`
+    material) and the true sample at views the protocol did not shoot and at shot ones, at the
+    preset's scale and spp; the truth photographed twice gives the Monte Carlo noise floor. Then
+    the material preview of the sampled BTF (the fit's window of the BTF_DIR) and of the neural
+    model: preview_sampled.png, preview_neural.png."""
+    from rigtwin.cli import main as cli
+
+    p = s.preset
+    (r0, r1), (c0, c1) = (tuple(int(v) for v in part.split(":")) for part in fit.info["window"].split(","))
+    inputs = {"run": run.outputs_sha256, "process": proc.outputs_sha256, "fit": fit.outputs_sha256, "scale": p.scale,
+              "spp": p.spp, "seed": p.seed, "software": _pipeline_sha()}
+
+    def work(d):
+        args = ["render-check", str(run.dir), str(fit.dir), "--out", str(d), "--window", f"{r0},{c0}",
+                "--scale", repr(p.scale), "--spp", str(p.spp), "--seed", str(p.seed), "--images"]
+        if not s.progress:
+            args.append("--no-progress")
+        if cli(args) != 0:
+            raise RigTwinError("render_check stage: rigtwin render-check failed (its message is above)")
+        from pipeline.btf.render_model import load_render_model
+        from twin.simulator.preview import write_preview
+
+        sources = {"sampled": (proc.dir, (slice(r0, r1), slice(c0, c1))), "neural": (fit.dir, None)}
+        return {"previews": {k: write_preview(d / f"preview_{k}.png", load_render_model(src, window=win), seed=p.seed)
+                             for k, (src, win) in sources.items()}}
+
+    from rigtwin.stages import run_stage, sha256_files
+
+    return run_stage("render_check", s.out, inputs, work, lambda d: sha256_files(
+        [d / "render_check.json"] + [d / f"preview_{k}.png" for k in PREVIEWS]), s.log)
+
+
 def stage_evaluate(s: Settings, run, proc):
     from pipeline.evaluate import evaluate, write_eval
 
@@ -316,6 +353,7 @@ def build_summary(s: Settings, results: dict) -> dict:
     run = _read(results["run"].dir / "run.json") or {}
     manifest = _read(results["process"].dir / "manifest.json") or {}
     twin = _read(results["run"].dir / "truth" / "twin.json") or {}
+    rc = _read(results["render_check"].dir / "render_check.json") or {}  # small: per configuration a few figures
     stages = {
         "plan": {"figures": dict({k: plan[k] for k in PLAN_KEYS if k in plan and k != "configurations"},
                                  predicted_reliable_min_elevation_deg={
@@ -328,6 +366,7 @@ def build_summary(s: Settings, results: dict) -> dict:
                                 manifest.get("hdr", {}).get("snr_gain_db"),
                                 "n_textures": sum(1 for r in manifest.get("configurations", []) if r.get("name"))}},
         "fit": {"figures": metrics},
+        "render_check": {"figures": dict(rc, previews=results["render_check"].info.get("previews"))},
         "evaluate": {"figures": {k: v for k, v in ev.items() if k != "per_configuration"}},
     }
     for name, r in results.items():
@@ -354,6 +393,7 @@ def validate(s: Settings) -> tuple:
     results["process"] = stage_process(s, results["run"])
     results["fit"] = stage_fit(s, results["process"])
     results["evaluate"] = stage_evaluate(s, results["run"], results["process"])
+    results["render_check"] = stage_render_check(s, results["run"], results["process"], results["fit"])
     summary = build_summary(s, results)
     summary["wall_seconds"] = time.perf_counter() - t0
     failures = check_thresholds(summary, thresholds) if thresholds else []

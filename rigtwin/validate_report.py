@@ -55,6 +55,32 @@ def exposure_html(exp) -> str:
     return "<h2>Exposure coverage</h2>" + text + (_table(rows) if rows else "<p>Every configuration is covered.</p>")
 
 
+def closed_loop_html(rc: dict, rc_dir) -> str:
+    """The closed loop (pipeline.render_check): per configuration the figures, then the images
+    (truth, the fitted model rendered, signed difference)."""
+    if not rc:
+        return ""
+    rows = [tr(escape(r["label"]), fmt(r.get("view_elevation_deg")), str(r.get("pixels")), fmt(r.get("rel_rms")),
+               fmt(r.get("ssim")), fmt(r.get("noise_rel_rms"))) for r in rc.get("configurations", [])]
+    imgs = "".join(f"<p>{escape(r['label'])}<br>" + img_file(rc_dir / r["image"], 480) + "</p>"
+                   for r in rc.get("configurations", []) if r.get("image"))
+    prev = rc.get("previews") or {}
+    if prev:
+        imgs += ("<h3>Material preview: the captured BTF on a draped cloth</h3><p>" + "".join(
+            f"<span style='display:inline-block;text-align:center'>{escape(k)}<br>"
+            + img_file(rc_dir / v["file"], 320) + "</span> " for k, v in prev.items())
+                 + "</p><p>Sky and a 40 deg sun; the captured texels tiled 4 times across the cloth "
+                 "(twin.simulator.preview).</p>")
+    return (f"<h2>Closed loop: the fitted model rendered against the truth</h2><p>Sample {escape(str(rc.get('sample')))}, "
+            f"scale {fmt(rc.get('scale'))}, {rc.get('spp')} spp: the twin photographs the fitted neural model (the "
+            "<code>btf</code> material) and the true sample at views the protocol did not shoot and at shot ones. "
+            "Relative RMS over the sample's pixels; the noise floor is the truth against itself at another seed (at "
+            "this scale and spp the Monte Carlo noise dominates the figure).</p>"
+            + table(rows, ("configuration", "view elevation (deg)", "pixels", "rel RMS", "SSIM", "noise floor rel RMS"))
+            + f"<p>Each image: truth, reconstruction, signed difference "
+            f"(red brighter, blue darker; full scale 25 % of the truth's 99th percentile).</p>{imgs}")
+
+
 def window_names(scene_path) -> dict:
     """{pipeline window index: sample name}: the twin's truth index (twin.simulator.capture.TruthWriter)."""
     from twin.planner.physical import load_physical
@@ -145,6 +171,8 @@ def write_report(path, summary: dict, results: dict):
         if isinstance(b, dict):
             rows.append((name, f"{fmt(b.get('rms'))} / {fmt(b.get('rms_heldout_angles'))}", "RMS / held-out angles"))
     parts.append("<h2>Neural model against PCA</h2>" + _table(rows))
+    if "render_check" in results:
+        parts.append(closed_loop_html(st["render_check"]["figures"], results["render_check"].dir))
     parts.append("<h2>Time per stage</h2>" + _table(
         [(k, v.get("seconds"), "s" + (" (up to date, skipped)" if v.get("skipped") else "")) for k, v in st.items()]))
     css = ("body{font-family:sans-serif;max-width:1200px;margin:auto}td,th{padding:2px 12px}td.u{color:#666}"

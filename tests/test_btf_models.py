@@ -67,7 +67,7 @@ def test_neural_monitor_keeps_best_state_and_prices_pca(rng):
     N.set_determinism(0)
     tex = np.arange(0, data.n_texels, 2)  # half the texels trained: the monitor sees the others too
     net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=1, steps=120, batch=8, loss_angles=32, width=32,
-                                                    monitor_texels=20, monitor_every=30))
+                                                    monitor_texels=20, monitor_every=30, extend=0))
     info = net.fit(y, data.light, data.view, tex, seed=0, whitening=wh)
     mon = info["monitor"]
     hist = np.array(mon["history"])
@@ -88,11 +88,43 @@ def test_neural_monitor_keeps_best_state_and_prices_pca(rng):
     assert np.sqrt(np.mean((prec - data.values[:, t]) ** 2)) == pytest.approx(mon["pca_rms"], rel=1e-4)
 
 
+@pytest.mark.parametrize("extend", [1, 2])
+def test_neural_fit_extended_while_not_below_pca(rng, extend):
+    """PCA(2) is exact on the two-kind tiny BTF, so the network cannot get below it on the
+    monitor: the fit runs ``extend`` more cycles of half the steps from the best state, and says so."""
+    data = _tiny(rng)
+    wh = D.fit_whitening(data.values)
+    y = D.preprocess(data.values, wh)
+    N.set_determinism(0)
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=2, steps=40, batch=8, loss_angles=32, width=16,
+                                                    monitor_texels=20, monitor_every=20, extend=extend))
+    info = net.fit(y, data.light, data.view, np.arange(data.n_texels), seed=0, whitening=wh)
+    mon = info["monitor"]
+    assert mon["pca_rms"] < 1e-4 and mon["best_rms"] > mon["pca_rms"]
+    assert info["extended_cycles"] == extend and info["steps"] == 40 + 20 * extend
+    assert [h[0] for h in mon["history"]] == list(range(20, 40 + 20 * extend + 1, 20))
+
+
+def test_neural_default_length_from_epochs(rng):
+    """steps 0 (the default): 190 passes over the training texels, at most max_steps; an explicit
+    step count wins."""
+    data = _tiny(rng)
+    wh = D.fit_whitening(data.values)
+    y = D.preprocess(data.values, wh)
+    cfg = dict(batch=8, loss_angles=16, width=8, monitor_texels=0)
+    runs = {}
+    for name, extra in {"epochs": {"max_steps": 10**6}, "cap": {"max_steps": 50}, "explicit": {"steps": 7}}.items():
+        runs[name] = N.NeuralBTF(data.n_angles, N.NeuralConfig(**cfg, **extra)).fit(
+            y, data.light, data.view, np.arange(20), seed=0, whitening=wh)["steps"]
+    assert runs == {"epochs": 475, "cap": 50, "explicit": 7}  # ceil(190 x 20 / 8) = 475
+    assert N.NeuralConfig().epochs * 1024 / N.NeuralConfig().batch >= N.NeuralConfig().max_steps  # rigtwin fit: 6000
+
+
 def test_neural_epochs_set_the_steps(rng):
     data = _tiny(rng)
     wh = D.fit_whitening(data.values)
     y = D.preprocess(data.values, wh)
-    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=999, epochs=2.5, batch=8, loss_angles=16, width=16,
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(epochs=2.5, batch=8, loss_angles=16, width=16,
                                                     monitor_texels=4, monitor_every=5))
     info = net.fit(y, data.light, data.view, np.arange(20), seed=0, whitening=wh)
     # 2.5 passes over 20 texels, 8 a step: ceil(50 / 8) = 7; the monitor also at the last step
@@ -422,7 +454,7 @@ def test_unified_half_vector_inputs(rng, tmp_path):
     h = (L + V) / np.linalg.norm(L + V, axis=1, keepdims=True)
     z = rng.standard_normal((50, 3))
     x = torch.from_numpy(np.concatenate([z, D.stereo_pairs(L, V)], -1))
-    got = U._half_vector_module(3)(x).numpy()
+    got = N.half_vector_module(3)(x).numpy()
     np.testing.assert_array_equal(got[:, :7], x.numpy())
     np.testing.assert_allclose(got[:, 7:], D.stereo_from_direction(h), atol=1e-6)  # float32 arithmetic
     small = dict(m=16, batch=8, loss_angles=16, mlp_width=32, enc_hidden=32, latent=8, steps=10)

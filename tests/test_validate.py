@@ -99,8 +99,13 @@ def test_users_ci_run_fails_on_an_impossible_bound(tmp_path):
     r = subprocess.run(cmd + ["--thresholds", str(ok)], capture_output=True, text=True, timeout=1500)
     assert r.returncode == 0, r.stderr[-2000:]
     s = json.loads((out / "summary.json").read_text())
-    assert set(s["stages"]) == {"plan", "run", "process", "fit", "evaluate"}
+    assert set(s["stages"]) == {"plan", "run", "process", "fit", "evaluate", "render_check"}
     assert (out / "report.html").stat().st_size > 10000
+    # issue 21: the closed loop's figures, each configuration with its noise floor, in the summary
+    rc = s["stages"]["render_check"]["figures"]
+    assert rc["configurations"] and all(0 <= r["rel_rms"] < 2 and 0 < r["noise_rel_rms"] < 2
+                                        for r in rc["configurations"] if r["pixels"])
+    assert "Closed loop" in (out / "report.html").read_text()
     # issue 19: the verdict and its checks; the session's time within 2 % of the plan's timeline
     # (the twin camera's compute excluded; measured +x % in docs/experiments/validate_verdict.md);
     # the exposure coverage of every configuration
@@ -114,7 +119,7 @@ def test_users_ci_run_fails_on_an_impossible_bound(tmp_path):
     r = subprocess.run(cmd + ["--thresholds", str(bad)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 1
     assert "threshold exceeded: reproj_rms_px" in r.stderr
-    assert r.stderr.count("up to date") == 6
+    assert r.stderr.count("up to date") == 7
 
 
 # -- the verdict (issue 19) --------------------------------------------------------------------

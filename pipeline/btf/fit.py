@@ -125,12 +125,12 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
         info = net.fit(y, train.light, train.view, crop, seed=seed, progress=progress, whitening=wh)
         z = net.encode(y)
         yr = net.decode(z, train.light, train.view)
-        sizes = N.neural_sizes(latent, train.n_angles, train.n_texels, cfg.width, cfg.hidden)
+        sizes = N.neural_sizes(latent, train.n_angles, train.n_texels, cfg.width, cfg.hidden, cfg.half_vector)
         metrics.update({"rms": rms(D.postprocess(yr, wh), train.values), "rms_preprocessed": rms(yr, y),
                         "n_coefficients": sizes["total"], "compression_ratio": sizes["compression_ratio"],
                         "sizes": sizes, "train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"],
                         "final_loss": info["loss"], "config": asdict(cfg), "samples_per_s": info["samples_per_s"],
-                        "threads": info["threads"]})
+                        "threads": info["threads"], "steps": info["steps"], "extended_cycles": info["extended_cycles"]})
         if "monitor" in info:
             metrics["monitor"] = info["monitor"]
         if len(te_idx):
@@ -166,7 +166,8 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
             metrics.update({"refine_steps": refine_steps, "refine_time_s": time.perf_counter() - t0})
         rec = net.reconstruct(z, mu, sd, train.light, train.view)
         k = net.config.latent
-        sizes = N.neural_sizes(k, train.n_angles, train.n_texels, net.config.width, net.config.hidden)
+        sizes = N.neural_sizes(k, train.n_angles, train.n_texels, net.config.width, net.config.hidden,
+                               net.config.half_vector != "none")
         metrics.update({"latent": k, "rms": rms(rec, train.values), "n_coefficients": sizes["total"],
                         "compression_ratio": sizes["compression_ratio"], "sizes": sizes,
                         "train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"],

@@ -52,9 +52,32 @@ def set_determinism(seed: int, threads: int | None = 1):
         torch.set_num_threads(threads)
 
 
-def make_decoder(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN):
+def half_vector_module(offset: int):
+    """A layer appending the stereographic half vector (2 values) of the stereographic (light,
+    view) at columns offset..offset+3 of its input (..., n) -> (..., n + 2)."""
+    torch = torch_module()
+
+    def unit(s):
+        r2 = (s * s).sum(-1, keepdim=True)
+        return torch.cat([2 * s, 1 - r2], -1) / (1 + r2)
+
+    class HalfVector(torch.nn.Module):
+        extra_inputs = ("half_stereo_x", "half_stereo_y")
+        """the names of the inputs it appends (export.export_model's input layout)"""
+
+        def forward(self, x):
+            h = unit(x[..., offset:offset + 2]) + unit(x[..., offset + 2:offset + 4])
+            h = h / torch.linalg.vector_norm(h, dim=-1, keepdim=True).clamp_min(1e-6)
+            return torch.cat([x, h[..., :2] / (1 + h[..., 2:])], -1)
+
+    return HalfVector()
+
+
+def make_decoder(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN, half_vector: bool = False):
+    """The thesis decoder: latent + stereographic (light, view) -> RGB; ``half_vector``: a first
+    layer appending the stereographic half vector (2 more inputs to the first Linear)."""
     nn = torch_module().nn
-    layers, d = [], latent + 4
+    layers, d = ([half_vector_module(latent)], latent + 6) if half_vector else ([], latent + 4)
     for _ in range(hidden):
         layers += [nn.Linear(d, width), nn.ReLU()]
         d = width
@@ -66,8 +89,9 @@ def n_parameters(module) -> int:
     return int(sum(p.numel() for p in module.parameters()))
 
 
-def decoder_parameters(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN) -> int:
-    return (latent + 4) * width + width + (hidden - 1) * (width * width + width) + 3 * width + 3
+def decoder_parameters(latent: int, width: int = DECODER_WIDTH, hidden: int = DECODER_HIDDEN,
+                       half_vector: bool = False) -> int:
+    return (latent + (6 if half_vector else 4)) * width + width + (hidden - 1) * (width * width + width) + 3 * width + 3
 
 
 def make_conv_encoder(n_angles: int, latent: int, channels: int = 16, kernel: int = 7, norm: str = "none"):
@@ -84,12 +108,22 @@ def make_conv_encoder(n_angles: int, latent: int, channels: int = 16, kernel: in
 class NeuralConfig:
     latent: int = 8
     """latent coefficients per texel (thesis: 8)"""
-    steps: int = 6000
-    """optimiser steps (issue 24, shantung 64x64, seed 0: 6000 give 0.62x PCA(8)'s RMS, 3000 gave
-    1.05x; docs/experiments/neural_fit.md)"""
-    epochs: float = 0.0
-    """> 0: the steps instead as passes over the training texels (each drawn ``epochs`` times on
-    average as an encoder input): steps = ceil(epochs x training texels / batch)"""
+    steps: int = 0
+    """optimiser steps; 0 (default): from ``epochs``, at most ``max_steps``"""
+    epochs: float = 190.0
+    """passes over the training texels as the encoder's input (each texel drawn ``epochs`` times on
+    average): steps = ceil(epochs x training texels / batch), at most ``max_steps``. The defaults
+    give 6000 steps on ``rigtwin fit``'s 32x32 training texels (issue 24: 3000 ended 1.05x
+    PCA(8) on shantung, 6000 0.62x; docs/experiments/neural_fit.md) and fewer on fewer texels"""
+    max_steps: int = 6000
+    """the cap of the steps derived from ``epochs``"""
+    extend: int = 1
+    """when the best monitor RMS is above ``pca_target`` x PCA(k)'s on the same texels after the
+    steps: at most this many more cycles of half the steps from the best state, the rate from
+    0.1 to 0.01 of ``lr`` (a restart at half the rate undid 3000 steps on cotton: monitor 0.00134
+    to 0.0064)"""
+    pca_target: float = 0.9
+    """the monitor's bar against PCA(k) for ``extend`` (issue 24: at most 0.9x PCA(8))"""
     batch: int = 32
     """texels per step (thesis: 5)"""
     loss_angles: int = 256
@@ -118,6 +152,16 @@ class NeuralConfig:
     """weighted loss: weight of the plain preprocessed L2 next to the mean-1 reflectance weights"""
     warmup: float = 0.25
     """fraction of the steps trained on the preprocessed L2 before a reflectance loss"""
+    ramp: float = 0.15
+    """fraction of the steps after ``warmup`` over which the weighted loss is blended in
+    linearly from the preprocessed L2 (0: switched at once). Issue 24, seed 0, 6000 steps, one
+    thread: leather switched at once RMS 0.78x PCA(8), held-out 1.16x; ramp 0.15: 0.26x, 0.53x
+    (docs/experiments/neural_fit.md)"""
+    half_vector: bool = False
+    """the decoder also takes the stereographic half vector of (light, view) (not in the thesis;
+    a specular lobe is narrow in it; 212 more decoder parameters). Off by default: with the ramp,
+    leather 0.23x / held-out 0.34x, but cotton 0.91x (2 threads) and without the ramp 1.08x,
+    against 0.77x without it"""
     clip: float = 0.0
     """gradient-norm clipping (0: none)"""
     monitor_texels: int = 128
@@ -134,7 +178,7 @@ class NeuralBTF:
     def __init__(self, n_angles: int, config: NeuralConfig):
         self.config = config
         self.encoder = make_conv_encoder(n_angles, config.latent, config.channels, norm=config.norm)
-        self.decoder = make_decoder(config.latent, config.width, config.hidden)
+        self.decoder = make_decoder(config.latent, config.width, config.hidden, config.half_vector)
         self.n_angles = n_angles
         self.order = None  # permutation of the training configurations for the encoder
 
@@ -157,7 +201,7 @@ class NeuralBTF:
         if c.loss != "preprocessed" and whitening is None:
             raise RigTwinError("neural loss 'reflectance' needs the whitening statistics")
         texels = np.asarray(texels)
-        steps = c.steps if not c.epochs else max(1, math.ceil(c.epochs * len(texels) / min(c.batch, len(texels))))
+        steps = c.steps or min(c.max_steps, max(1, math.ceil(c.epochs * len(texels) / min(c.batch, len(texels)))))
         n_warm = steps if c.loss == "preprocessed" else int(round(c.warmup * steps))
         if whitening is not None:
             w_mean = torch.from_numpy(np.asarray(whitening.mean, np.float32))
@@ -168,10 +212,11 @@ class NeuralBTF:
         params = list(self.encoder.parameters()) + list(self.decoder.parameters())
         if c.optimizer == "adam":
             opt = torch.optim.Adam(params, lr=c.lr)
-            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps)) * 0.97 + 0.03)
+            ext_steps = max(1, steps // 2)
+            sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, steps, ext_steps))
         elif c.optimizer == "sgd":
             opt = torch.optim.SGD(params, lr=c.lr)
-            sched = None
+            sched, ext_steps = None, max(1, steps // 2)
         else:
             raise RigTwinError(f"unknown optimizer {c.optimizer!r} (expected adam or sgd)")
         # the whole training set as torch tensors once (float32): the loop indexes them, no numpy
@@ -179,7 +224,10 @@ class NeuralBTF:
         Yt = torch.from_numpy(np.ascontiguousarray(np.transpose(y, (1, 0, 2)), dtype=np.float32))
         Xe = Yt[:, torch.from_numpy(self.order)].permute(0, 2, 1).contiguous()
         k = c.latent
-        lin0, rest = self.decoder[0], self.decoder[1:]
+        first = 1 if c.half_vector else 0  # the half-vector layer: its columns computed once here
+        lin0, rest = self.decoder[first], self.decoder[first + 1:]
+        dirs_in = half_vector_module(0)(dirs) if c.half_vector else dirs
+        n_ramp = int(round(c.ramp * steps))
         monitor = _Monitor(self, y, Xe, dirs, texels, whitening, seed, c) if c.monitor_texels else None
         best = None
         self.encoder.train()
@@ -190,51 +238,67 @@ class NeuralBTF:
 
             bar = tqdm(total=steps, desc="neural fit", unit="step", leave=False)
         smooth, history = None, []
-        for step in range(steps):
-            b = torch.from_numpy(texels[rng.choice(len(texels), size=min(c.batch, len(texels)), replace=False)])
-            z = self.encoder(Xe[b])  # (B, k)
-            ang = torch.arange(P) if not c.loss_angles or c.loss_angles >= P else torch.from_numpy(
-                np.sort(rng.choice(P, c.loss_angles, replace=False)))
-            target = Yt[b][:, ang]  # (B, S, 3)
-            # first layer split into its latent and direction columns: (B, 1, w) + (1, S, w), the
-            # same function as decoder(cat(z, dirs)) without building the (B, S, k + 4) input
-            h = (z @ lin0.weight[:, :k].T)[:, None, :] + (dirs[ang] @ lin0.weight[:, k:].T + lin0.bias)[None]
-            pred = rest(h)
-            if step < n_warm:
-                loss = torch.mean((pred - target) ** 2)
-            elif c.loss == "weighted":  # reflectance error to first order: dx = (x + eps) s dy
-                sd = w_std[b][:, None, None]
-                w = (torch.exp(target * sd + w_mean[b][:, None, None]) * sd) ** 2
-                w = w / torch.mean(w)
-                loss = torch.mean((c.blend + w) * (pred - target) ** 2) / (1 + c.blend)
-            else:  # L2 in reflectance units; exp(.) - eps and the target's exp(.) - eps: eps cancels
-                m, sd = w_mean[b][:, None, None], w_std[b][:, None, None]
-                loss = torch.mean((torch.exp(pred * sd + m) - torch.exp(target * sd + m)) ** 2)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if c.clip:
-                torch.nn.utils.clip_grad_norm_(params, c.clip)
-            opt.step()
-            if sched is not None:
-                sched.step()
-            lv = loss.item()
-            smooth = lv if smooth is None or step == n_warm else 0.98 * smooth + 0.02 * lv
+        step, end, extended = 0, steps, 0
+        while True:
+            while step < end:
+                b = torch.from_numpy(texels[rng.choice(len(texels), size=min(c.batch, len(texels)), replace=False)])
+                z = self.encoder(Xe[b])  # (B, k)
+                ang = torch.arange(P) if not c.loss_angles or c.loss_angles >= P else torch.from_numpy(
+                    np.sort(rng.choice(P, c.loss_angles, replace=False)))
+                target = Yt[b][:, ang]  # (B, S, 3)
+                # first layer split into its latent and direction columns: (B, 1, w) + (1, S, w), the
+                # same function as decoder(cat(z, dirs)) without building the (B, S, k + 4) input
+                h = (z @ lin0.weight[:, :k].T)[:, None, :] + (dirs_in[ang] @ lin0.weight[:, k:].T + lin0.bias)[None]
+                pred = rest(h)
+                if step < n_warm:
+                    loss = torch.mean((pred - target) ** 2)
+                elif c.loss == "weighted":  # reflectance error to first order: dx = (x + eps) s dy
+                    sd = w_std[b][:, None, None]
+                    w = (torch.exp(target * sd + w_mean[b][:, None, None]) * sd) ** 2
+                    w = w / torch.mean(w)
+                    if step < n_warm + n_ramp:  # blended in: (1 - a) plain + a weighted
+                        a = (step - n_warm + 1) / (n_ramp + 1)
+                        w = (1 - a) + a * w
+                    loss = torch.mean((c.blend + w) * (pred - target) ** 2) / (1 + c.blend)
+                else:  # L2 in reflectance units; exp(.) - eps and the target's exp(.) - eps: eps cancels
+                    m, sd = w_mean[b][:, None, None], w_std[b][:, None, None]
+                    loss = torch.mean((torch.exp(pred * sd + m) - torch.exp(target * sd + m)) ** 2)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if c.clip:
+                    torch.nn.utils.clip_grad_norm_(params, c.clip)
+                opt.step()
+                if sched is not None:
+                    sched.step()
+                lv = loss.item()
+                smooth = lv if smooth is None or step == n_warm else 0.98 * smooth + 0.02 * lv
+                if bar is not None:
+                    bar.update(1)
+                    if step % 20 == 0:
+                        bar.set_postfix(loss=f"{smooth:.4g}")
+                if log is not None and step % 500 == 0:
+                    log(step, smooth)
+                if monitor is not None and ((step + 1) % c.monitor_every == 0 or step + 1 == end):
+                    r = monitor.rms()
+                    history.append([step + 1, r])
+                    if best is None or r < best[1]:
+                        best = (step + 1, r, {"encoder": _copy_state(self.encoder), "decoder": _copy_state(self.decoder)})
+                step += 1
+            # above pca_target x PCA(k) on the monitor: another cycle of half the steps at a low rate
+            # from the best state, at most ``extend`` times; the verdict says if it stays worse
+            if monitor is None or best[1] <= c.pca_target * monitor.pca_rms or extended >= c.extend:
+                break
+            extended += 1
+            self.encoder.load_state_dict(best[2]["encoder"])
+            self.decoder.load_state_dict(best[2]["decoder"])
+            end += ext_steps
             if bar is not None:
-                bar.update(1)
-                if step % 20 == 0:
-                    bar.set_postfix(loss=f"{smooth:.4g}")
-            if log is not None and step % 500 == 0:
-                log(step, smooth)
-            if monitor is not None and ((step + 1) % c.monitor_every == 0 or step + 1 == steps):
-                r = monitor.rms()
-                history.append([step + 1, r])
-                if best is None or r < best[1]:
-                    best = (step + 1, r, {"encoder": _copy_state(self.encoder), "decoder": _copy_state(self.decoder)})
+                bar.total = end
         if bar is not None:
             bar.close()
         self.encoder.eval()
         info = {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
-                "steps": steps, "samples_per_s": steps * min(c.batch, len(texels)) * (
+                "steps": end, "extended_cycles": extended, "samples_per_s": end * min(c.batch, len(texels)) * (
                     P if not c.loss_angles or c.loss_angles >= P else c.loss_angles) / max(time.perf_counter() - t0, 1e-9),
                 "threads": torch.get_num_threads()}
         if monitor is not None:
@@ -261,6 +325,15 @@ class NeuralBTF:
 
     def state(self) -> dict:
         return {"config": asdict(self.config), "n_angles": self.n_angles}
+
+
+def _cosine(s: int, steps: int, ext_steps: int) -> float:
+    """Learning-rate factor at step s: cosine from 1 to 0.03 over ``steps``, then (an extension)
+    cosine cycles of ``ext_steps`` from 0.1 to 0.01."""
+    if s < steps:
+        return 0.5 * (1 + math.cos(math.pi * s / steps)) * 0.97 + 0.03
+    u = ((s - steps) % ext_steps) / ext_steps
+    return 0.01 + 0.09 * 0.5 * (1 + math.cos(math.pi * u))
 
 
 def _copy_state(module) -> dict:
@@ -329,8 +402,8 @@ def decode_torch(decoder, latents, light, view, batch: int = 1 << 16, dirs=None)
 
 
 def neural_sizes(latent: int, n_angles: int, n_texels: int, width: int = DECODER_WIDTH,
-                 hidden: int = DECODER_HIDDEN) -> dict:
+                 hidden: int = DECODER_HIDDEN, half_vector: bool = False) -> dict:
     """Table 4.1 accounting for the neural model: decoder parameters + latent maps."""
-    dec, maps, inp = decoder_parameters(latent, width, hidden), latent * n_texels, 3 * n_angles * n_texels
+    dec, maps, inp = decoder_parameters(latent, width, hidden, half_vector), latent * n_texels, 3 * n_angles * n_texels
     return {"decoder": dec, "maps": maps, "whitening": 2 * n_texels, "total": dec + maps, "input": inp,
             "compression_ratio": inp / (dec + maps)}

@@ -316,7 +316,9 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
 
                 warm = name in previous and warm_steps is not None
                 N.set_determinism(seed)
-                net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=latent, steps=warm_steps if warm else steps))
+                # extend 0: every row trains the steps it is given (on a crop of k texels or fewer
+                # PCA(k) is exact, so an extension of the fit against it would always run)
+                net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=latent, steps=warm_steps if warm else steps, extend=0))
                 if warm:
                     decoder, encoder = previous[name]
                     net.decoder.load_state_dict(decoder)

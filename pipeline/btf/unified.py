@@ -34,7 +34,7 @@ import numpy as np
 from twin.errors import RigTwinError
 
 from .dataset import LOG_EPS, stereo_pairs
-from .neural import DECODER_HIDDEN, DECODER_WIDTH, make_decoder, torch_module
+from .neural import DECODER_HIDDEN, DECODER_WIDTH, half_vector_module, make_decoder, torch_module
 
 DENSITY_K = 6
 """neighbours in density_weights' density estimates (6, 16 and 40 tried: README, criterion 2)"""
@@ -98,27 +98,6 @@ class UnifiedConfig:
 HALF_VECTOR = ("none", "decoder", "both")
 
 
-def _half_vector_module(offset: int):
-    """A layer appending the stereographic half vector (2 values) of the stereographic (light,
-    view) at columns offset..offset+3 of its input (..., n) -> (..., n + 2)."""
-    torch = torch_module()
-
-    def unit(s):
-        r2 = (s * s).sum(-1, keepdim=True)
-        return torch.cat([2 * s, 1 - r2], -1) / (1 + r2)
-
-    class HalfVector(torch.nn.Module):
-        extra_inputs = ("half_stereo_x", "half_stereo_y")
-        """the names of the inputs it appends (export.export_model's input layout)"""
-
-        def forward(self, x):
-            h = unit(x[..., offset:offset + 2]) + unit(x[..., offset + 2:offset + 4])
-            h = h / torch.linalg.vector_norm(h, dim=-1, keepdim=True).clamp_min(1e-6)
-            return torch.cat([x, h[..., :2] / (1 + h[..., 2:])], -1)
-
-    return HalfVector()
-
-
 def _modules(c: UnifiedConfig):
     torch = torch_module()
     nn = torch.nn
@@ -128,7 +107,7 @@ def _modules(c: UnifiedConfig):
     class Encoder(nn.Module):
         def __init__(self):
             super().__init__()
-            layers, d = ([_half_vector_module(0)], 6) if c.half_vector == "both" else ([], 4)
+            layers, d = ([half_vector_module(0)], 6) if c.half_vector == "both" else ([], 4)
             for _ in range(c.mlp_hidden):
                 layers += [nn.Linear(d, c.mlp_width), nn.ReLU()]
                 d = c.mlp_width
@@ -158,7 +137,7 @@ def _modules(c: UnifiedConfig):
     if c.half_vector == "none":
         return Encoder(), make_decoder(c.latent, c.width, c.hidden)
     # make_decoder(latent + 2) takes latent + 6 inputs: the latent, the 4 directions, the half vector
-    return Encoder(), nn.Sequential(_half_vector_module(c.latent), *make_decoder(c.latent + 2, c.width, c.hidden))
+    return Encoder(), nn.Sequential(half_vector_module(c.latent), *make_decoder(c.latent + 2, c.width, c.hidden))
 
 
 def sensitivity(logv, sd, power: int = 1):
