@@ -124,7 +124,7 @@ def test_neural_epochs_set_the_steps(rng):
     data = _tiny(rng)
     wh = D.fit_whitening(data.values)
     y = D.preprocess(data.values, wh)
-    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(epochs=2.5, batch=8, loss_angles=16, width=16,
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(epochs=2.5, batch=8, loss_angles=16, width=16, extend=0,
                                                     monitor_texels=4, monitor_every=5))
     info = net.fit(y, data.light, data.view, np.arange(20), seed=0, whitening=wh)
     # 2.5 passes over 20 texels, 8 a step: ceil(50 / 8) = 7; the monitor also at the last step

@@ -250,7 +250,7 @@ class NeuralBTF:
                 # same function as decoder(cat(z, dirs)) without building the (B, S, k + 4) input
                 h = (z @ lin0.weight[:, :k].T)[:, None, :] + (dirs_in[ang] @ lin0.weight[:, k:].T + lin0.bias)[None]
                 pred = rest(h)
-                if step < n_warm:
+                if step < n_warm or c.loss == "preprocessed":
                     loss = torch.mean((pred - target) ** 2)
                 elif c.loss == "weighted":  # reflectance error to first order: dx = (x + eps) s dy
                     sd = w_std[b][:, None, None]
