@@ -3,7 +3,11 @@ second (steps x batch texels x loss configurations / training seconds), this tre
 the fit of an earlier git revision (default: the one before issue 24), side by side in one run,
 on the same data, config and seed, alternating old/new ``--repeats`` times.
 
-    python benchmarks/btf_neural_fit.py [--rev 259985c] [--sample 0] [--steps 300] [--threads 1] [--repeats 2]
+    python benchmarks/btf_neural_fit.py [--rev 259985c] [--sample 0] [--steps 300] [--threads 1]
+        [--old-threads N] [--repeats 2]
+
+``--old-threads``: the earlier fit's torch threads (default ``--threads``): e.g. 1 against 2, the
+command's default before and after issue 24.
 
 Data: the twin's truth of the default scene, thesis pattern, the centred 64x64 texels, the
 central 32x32 trained on (``rigtwin fit``'s defaults). The monitor (best-state selection) is
@@ -44,10 +48,12 @@ def main(argv=None):
     p.add_argument("--sample", type=int, default=0)
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--old-threads", type=int, help="the earlier revision's threads (default --threads)")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
-    os.environ.setdefault("OMP_NUM_THREADS", str(a.threads))
+    old_threads = a.old_threads or a.threads
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(a.threads, old_threads)))
     sys.path.insert(0, str(ROOT))
     import torch
 
@@ -64,8 +70,11 @@ def main(argv=None):
     y = D.preprocess(train.values, wh)
     crop = D.crop_texels(data.shape, 32)[0]
 
-    def run(mod, **extra):
+    def run(mod, threads, **extra):
+        torch.set_num_threads(threads)
         torch.manual_seed(a.seed)
+        if "monitor_texels" in mod.NeuralConfig.__dataclass_fields__:  # the loop alone, as at 259985c
+            extra.setdefault("monitor_texels", 0)
         net = mod.NeuralBTF(train.n_angles, mod.NeuralConfig(steps=a.steps, **extra))
         t0 = time.perf_counter()
         info = net.fit(y, train.light, train.view, crop, seed=a.seed, whitening=wh)
@@ -75,15 +84,15 @@ def main(argv=None):
 
     rates = {"old": [], "new": []}
     for _ in range(a.repeats):
-        rates["old"].append(run(old)[0])
-        rates["new"].append(run(new, monitor_texels=0)[0])
+        rates["old"].append(run(old, old_threads)[0])
+        rates["new"].append(run(new, a.threads)[0])
     t0 = time.perf_counter()
     net = new.NeuralBTF(train.n_angles, new.NeuralConfig(steps=1, monitor_texels=128, monitor_every=1))
     net.fit(y, train.light, train.view, crop, seed=a.seed, whitening=wh)
     mon_s = time.perf_counter() - t0
     o, n = max(rates["old"]), max(rates["new"])
     print(f"{data.name}: {train.n_angles} configurations, {len(crop)} training texels, {a.steps} steps, "
-          f"{a.threads} thread(s), best of {a.repeats}")
+          f"{old_threads} thread(s) at {a.rev}, {a.threads} here, best of {a.repeats}")
     print(f"  fit at {a.rev}: {o / 1e3:.0f}k texel-configurations/s (all: {', '.join(f'{r / 1e3:.0f}k' for r in rates['old'])})")
     print(f"  this tree:    {n / 1e3:.0f}k texel-configurations/s (all: {', '.join(f'{r / 1e3:.0f}k' for r in rates['new'])})")
     print(f"  new/old = {n / o:.2f}x; one monitor evaluation (128 texels, PCA reference built once) + 1 step: {mon_s:.2f} s")

@@ -34,3 +34,19 @@ def rig():
     from twin.planner.rig import load_rig
 
     return load_rig()
+
+
+@pytest.fixture(scope="session")
+def jit_mi():
+    """``mitsuba`` set to the JIT variant the renders use, its plugins registered; skips where
+    there is none (the btf kernel needs a JIT variant: no CUDA, no libLLVM >= 16)."""
+    import warnings
+
+    from twin.simulator import render as R
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        v = R.choose_variant()
+    if v.startswith("scalar"):
+        pytest.skip("the btf kernel needs a JIT variant (no CUDA, no libLLVM >= 16 here)")
+    return R.use_variant(v)

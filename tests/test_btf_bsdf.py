@@ -13,7 +13,6 @@ Tolerances, per quantity:
 """
 import dataclasses
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -25,13 +24,8 @@ from pipeline.btf.render_model import RenderModel, model_from_arrays
 
 
 @pytest.fixture(scope="module")
-def mi():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        v = R.choose_variant()
-    if v.startswith("scalar"):
-        pytest.skip("the btf kernel needs a JIT variant (no CUDA, no libLLVM >= 16 here)")
-    return R.use_variant(v)
+def mi(jit_mi):
+    return jit_mi
 
 
 def fibonacci(n):

@@ -7,7 +7,6 @@ winding. Renders of albedo a and 2a: the direct light (sun and sky) is linear in
 bounce between folds goes as a^2 and is small on these gentle folds, so the ratio over the
 cloth's pixels lies in [1.95, 2.25] (measured 2.005 at 32 px, 4 spp); same seed, same image.
 """
-import warnings
 
 import numpy as np
 import pytest
@@ -15,17 +14,11 @@ import pytest
 from pipeline.btf.render_model import model_from_arrays
 from twin.planner.sampling import fibonacci_hemisphere
 from twin.simulator import preview as PV
-from twin.simulator import render as R
 
 
 @pytest.fixture(scope="module")
-def mi():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        v = R.choose_variant()
-    if v.startswith("scalar"):
-        pytest.skip("the btf kernel needs a JIT variant (no CUDA, no libLLVM >= 16 here)")
-    return R.use_variant(v)
+def mi(jit_mi):
+    return jit_mi
 
 
 def test_cloth_mesh_uv_and_normals():
