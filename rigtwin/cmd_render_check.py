@@ -33,7 +33,8 @@ def add_parser(sub, name):
                    help="the twin's truth on N Fibonacci views x N lights instead of BTF_OR_MODEL")
     p.add_argument("--ring-deg", type=positive_float, default=1.5, help="--truth-dense: ring around each photo's directions")
     p.add_argument("--crop", type=positive_int, default=48, help="--truth-dense: centred crop side in texels (default 48)")
-    p.add_argument("--window", help="maps' origin row0,col0 on the BTF grid (models; default 0,0)")
+    p.add_argument("--window", help="maps' origin row0,col0 on the BTF grid (models; default: the one the fit "
+                                    "recorded, else 0,0)")
     p.add_argument("--images", action="store_true", help="write truth / reconstruction / difference PNGs")
     p.add_argument("--no-progress", action="store_true")
 
@@ -91,7 +92,8 @@ def run(args) -> int:
         from pipeline.btf.render_model import load_render_model
 
         model = load_render_model(args.model)
-        g = model.grid or grid.to_dict()
+        g = model.grid or grid.to_dict()  # a model fitted on a BTF_DIR knows its grid and origin
+        window = model.origin
         if args.window:
             try:
                 window = tuple(int(v) for v in args.window.split(","))

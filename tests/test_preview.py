@@ -57,3 +57,14 @@ def test_preview_of_a_lambertian_btf_is_linear_in_albedo_and_seeded(mi, tmp_path
     np.testing.assert_allclose(a[sky], dark[sky], rtol=1e-6)
     info = PV.write_preview(tmp_path / "p.png", _lambertian(0.3), size=32, spp=4)
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and info["mean_radiance"] > 0
+
+
+def test_fit_preview_writes_the_model_on_the_cloth(mi, tmp_path, capsys):
+    """`rigtwin fit --preview`: MODEL_DIR/preview.png beside metrics.json, named in the output."""
+    from rigtwin.cli import main as cli
+
+    out = tmp_path / "m"
+    assert cli(["fit", "--truth", "scenes/default.yaml", "--sample", "2", "--crop", "8", "--model", "pca",
+                "--latent", "4", "--out", str(out), "--preview", "--no-progress"]) == 0
+    assert (out / "preview.png").read_bytes()[:4] == b"\x89PNG" and (out / "metrics.json").exists()
+    assert f"preview: {(out / 'preview.png').resolve()}" in capsys.readouterr().out

@@ -236,8 +236,10 @@ def load_btf_dir(path, window=None) -> BTFData:
         shape = img.shape[:2]
     if not vals:
         raise RigTwinError(f"{path}: no configuration with a complete texture in the window")
+    origin = [0, 0] if window is None else [window[0].start or 0, window[1].start or 0]
     return BTFData(np.stack(vals), np.array(Ls), np.array(Vs), tuple(shape), name=path.name,
-                   source={"kind": "btf_dir", "path": str(path), "ids": ids})
+                   source={"kind": "btf_dir", "path": str(path), "ids": ids, "grid": man.get("grid"),
+                           "window_origin": origin})
 
 
 def load_truth(scene, rig, sample: int, light, view, window=None, name: str | None = None) -> BTFData:

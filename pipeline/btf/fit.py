@@ -3,6 +3,7 @@ baselines on the same split, export. Errors are RMS in reflectance units (f cos(
 all texels and channels unless the key says ``_preprocessed`` (log-whitened domain)."""
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -183,17 +184,20 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
+        # where the maps lie on the capture's texel grid (a BTF_DIR source): what render-check places them by
+        placement = {k: data.source[k] for k in ("grid", "window_origin") if data.source.get(k) is not None}
         if art["kind"] == "pca":
             m = art["pca"]
             with fileio.atomic_path(out / "pca.npz") as tmp:
                 with open(tmp, "wb") as f:
                     np.savez(f, basis=m.basis, coeffs=m.coeffs.reshape(*data.shape, -1), mean=wh.mean.reshape(data.shape),
-                             std=wh.std.reshape(data.shape), eps=np.float32(wh.eps), light=train.light, view=train.view)
+                             std=wh.std.reshape(data.shape), eps=np.float32(wh.eps), light=train.light, view=train.view,
+                             placement=np.array(json.dumps(placement)))
         else:
             from .export import export_model
 
             export_model(out, torch_model, lat, mu, sd, data.shape,
-                         {"kind": art["kind"], "eps": wh.eps, "metrics": {k: metrics.get(k) for k in (
+                         {"kind": art["kind"], "eps": wh.eps, **placement, "metrics": {k: metrics.get(k) for k in (
                              "rms", "rms_heldout_angles", "compression_ratio", "n_coefficients")}})
             if art["kind"] == "unified":
                 save_unified(art["net"], out / "unified.pt")

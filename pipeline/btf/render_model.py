@@ -240,6 +240,7 @@ class RenderModel:
     weights: dict = field(default_factory=dict)  # neural decoder W0, b0, ...
     half_vector: bool = False
     grid: dict | None = None  # the BTF_DIR's texel grid (pipeline.grid.TexelGrid.to_dict), if known
+    origin: tuple | None = None  # (row0, col0) of the maps on that grid, if known (a model fitted on a window)
     source: str = ""
 
     @property
@@ -304,10 +305,11 @@ def _load_pca(p, window):
         if k not in a:
             raise RigTwinError(f"{p / 'pca.npz'}: missing array {k!r}")
     win = _window(a["coeffs"].shape[:2], window)
+    place = json.loads(str(a["placement"])) if "placement" in a else {}
     return RenderModel("pca", a["coeffs"][win].shape[:2], _height_beside(p, win), AngularTables.build(a["light"], a["view"]),
                        basis=a["basis"].astype(np.float32), maps=a["coeffs"][win].astype(np.float32),
                        mean=a["mean"][win].astype(np.float32), std=a["std"][win].astype(np.float32), eps=float(a["eps"]),
-                       source=str(p))
+                       source=str(p), **_placement(place, win))
 
 
 def _load_neural(p, window):
@@ -318,7 +320,17 @@ def _load_neural(p, window):
     return RenderModel("neural", m.latents[win].shape[:2], _height_beside(p, win), None,
                        maps=m.latents[win].astype(np.float32), mean=m.mean[win].astype(np.float32),
                        std=m.std[win].astype(np.float32), eps=float(m.meta["eps"]), weights=m.weights,
-                       half_vector="half_stereo_x" in m.meta.get("input", ()), source=str(p))
+                       half_vector="half_stereo_x" in m.meta.get("input", ()), source=str(p),
+                       **_placement(m.meta, win))
+
+
+def _placement(meta: dict, win) -> dict:
+    """grid and origin of a fitted model's maps (recorded by fit_btf from a BTF_DIR), the
+    origin moved by the part ``win`` kept of them."""
+    if not meta.get("grid"):
+        return {}
+    r0, c0 = meta.get("window_origin") or (0, 0)
+    return {"grid": meta["grid"], "origin": (int(r0) + (win[0].start or 0), int(c0) + (win[1].start or 0))}
 
 
 def _height_beside(p, win):
