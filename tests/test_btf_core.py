@@ -153,3 +153,28 @@ def test_load_btf_dir(tmp_path, rng):
     w = D.load_btf_dir(tmp_path, window=(slice(1, 4), slice(2, 6)))
     assert w.n_angles == 12 and w.shape == (3, 4)
     assert np.array_equal(w.values[3], imgs[3][1:4, 2:6].reshape(-1, 3))
+
+
+@pytest.mark.parametrize("model", ["pca", "neural"])
+def test_fitted_model_records_where_its_maps_lie(tmp_path, rng, model):
+    """A model fitted on a window of a BTF_DIR keeps the BTF_DIR's grid and the window's origin,
+    so render-check places its maps without being told; a window of the model moves the origin."""
+    from pipeline import btf_io
+    from pipeline.btf.fit import fit_btf
+    from pipeline.btf.render_model import load_render_model
+
+    views, lights = fibonacci_hemisphere(4), fibonacci_hemisphere(6, 0.4)
+    recs = []
+    for i, (v, lgt) in enumerate((v, lgt) for v in views for lgt in lights):
+        name = btf_io.texture_name(i, lgt, v)
+        btf_io.write_exr(tmp_path / "btf" / "textures" / f"{name}.exr", rng.uniform(0.1, 1, (6, 7, 3)).astype(np.float32))
+        recs.append({"id": i, "name": name, "light_dir": lgt.tolist(), "view_dir": v.tolist()})
+    grid = {"x0_m": -0.01, "y0_m": -0.01, "spacing_m": 0.001, "shape": [6, 7]}
+    btf_io.write_manifest(tmp_path / "btf", {"grid": grid, "configurations": recs})
+    d = D.load_btf_dir(tmp_path / "btf", window=(slice(1, 5), slice(2, 6)))
+    assert d.source["window_origin"] == [1, 2] and d.source["grid"] == grid
+    cfg = {"steps": 2, "batch": 4, "loss_angles": 8, "width": 8, "monitor_texels": 0} if model == "neural" else None
+    fit_btf(d, model, 2, config=cfg, train_crop=None, baselines=(), out_dir=tmp_path / "m")
+    m = load_render_model(tmp_path / "m")
+    assert m.grid == grid and m.origin == (1, 2) and m.shape == (4, 4)
+    assert load_render_model(tmp_path / "m", window=(slice(1, 3), slice(0, 2))).origin == (2, 2)
