@@ -119,7 +119,8 @@ def test_users_ci_run_fails_on_an_impossible_bound(tmp_path):
     r = subprocess.run(cmd + ["--thresholds", str(bad)], capture_output=True, text=True, timeout=600)
     assert r.returncode == 1
     assert "threshold exceeded: reproj_rms_px" in r.stderr
-    assert r.stderr.count("up to date") == 7
+    for stage in ("plan", "run", "process", "fit", "evaluate", "render_check"):
+        assert f"{stage}: up to date" in r.stderr, stage
 
 
 # -- the verdict (issue 19) --------------------------------------------------------------------
