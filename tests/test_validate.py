@@ -94,7 +94,7 @@ def test_users_ci_run_fails_on_an_impossible_bound(tmp_path):
     date, and a bound no pipeline can meet makes the exit code 1 naming the figure."""
     out = tmp_path / "ci"
     ok = tmp_path / "ok.yaml"
-    ok.write_text("collisions: 0\nframe_detect_failures: 0\ncolour_deltaE2000_mean: 1.5\n")
+    ok.write_text("collisions: 0\nframe_detect_failures: 5\ncolour_deltaE2000_mean: 1.5\n")  # ci loses 3 (verdict.py)
     cmd = [sys.executable, "-m", "rigtwin", "validate", "--preset", "ci", "--out", str(out), "--no-progress"]
     r = subprocess.run(cmd + ["--thresholds", str(ok)], capture_output=True, text=True, timeout=1500)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -103,8 +103,8 @@ def test_users_ci_run_fails_on_an_impossible_bound(tmp_path):
     assert (out / "report.html").stat().st_size > 10000
     # issue 21: the closed loop's figures, each configuration with its noise floor, in the summary
     rc = s["stages"]["render_check"]["figures"]
-    assert rc["configurations"] and all(0 <= r["rel_rms"] < 2 and 0 < r["noise_rel_rms"] < 2
-                                        for r in rc["configurations"] if r["pixels"])
+    scored = [r for r in rc["configurations"] if r["rel_rms"] is not None]  # None: too few pixels
+    assert len(scored) >= 3 and all(0 <= r["rel_rms"] < 2 and 0 < r["noise_rel_rms"] < 2 for r in scored)
     assert "Closed loop" in (out / "report.html").read_text()
     # issue 19: the verdict and its checks; the session's time within 2 % of the plan's timeline
     # (the twin camera's compute excluded; measured +x % in docs/experiments/validate_verdict.md);
