@@ -291,7 +291,8 @@ def stage_render_check(s: Settings, run, proc, fit):
               "spp": p.spp, "seed": p.seed, "software": _pipeline_sha()}
 
     def work(d):
-        args = ["render-check", str(run.dir), str(fit.dir), "--out", str(d), "--window", f"{r0},{c0}",
+        # the fitted model records its window's origin on the BTF grid: render-check places it by that
+        args = ["render-check", str(run.dir), str(fit.dir), "--out", str(d),
                 "--scale", repr(p.scale), "--spp", str(p.spp), "--seed", str(p.seed), "--images"]
         if not s.progress:
             args.append("--no-progress")
@@ -300,9 +301,9 @@ def stage_render_check(s: Settings, run, proc, fit):
         from pipeline.btf.render_model import load_render_model
         from twin.simulator.preview import write_preview
 
-        sources = {"sampled": (proc.dir, (slice(r0, r1), slice(c0, c1))), "neural": (fit.dir, None)}
-        return {"previews": {k: write_preview(d / f"preview_{k}.png", load_render_model(src, window=win), seed=p.seed)
-                             for k, (src, win) in sources.items()}}
+        models = {"sampled": lambda: load_render_model(proc.dir, window=(slice(r0, r1), slice(c0, c1))),
+                  "neural": lambda: load_render_model(fit.dir)}
+        return {"previews": {k: write_preview(d / f"preview_{k}.png", models[k](), seed=p.seed) for k in PREVIEWS}}
 
     from rigtwin.stages import run_stage, sha256_files
 

@@ -8,6 +8,8 @@ bounce between folds goes as a^2 and is small on these gentle folds, so the rati
 cloth's pixels lies in [1.95, 2.25] (measured 2.005 at 32 px, 4 spp); same seed, same image.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -64,7 +66,8 @@ def test_fit_preview_writes_the_model_on_the_cloth(mi, tmp_path, capsys):
     from rigtwin.cli import main as cli
 
     out = tmp_path / "m"
-    assert cli(["fit", "--truth", "scenes/default.yaml", "--sample", "2", "--crop", "8", "--model", "pca",
+    scene = str(Path(__file__).resolve().parents[1] / "scenes" / "default.yaml")
+    assert cli(["fit", "--truth", scene, "--sample", "2", "--crop", "8", "--model", "pca",
                 "--latent", "4", "--out", str(out), "--preview", "--no-progress"]) == 0
     assert (out / "preview.png").read_bytes()[:4] == b"\x89PNG" and (out / "metrics.json").exists()
     assert f"preview: {(out / 'preview.png').resolve()}" in capsys.readouterr().out

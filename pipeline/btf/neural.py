@@ -210,13 +210,13 @@ class NeuralBTF:
         dirs = torch.from_numpy(stereo_pairs(light, view))
         rng = np.random.default_rng([seed, 3])
         params = list(self.encoder.parameters()) + list(self.decoder.parameters())
+        ext_steps = max(1, steps // 2)  # the length of an extension cycle
         if c.optimizer == "adam":
             opt = torch.optim.Adam(params, lr=c.lr)
-            ext_steps = max(1, steps // 2)
             sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _cosine(s, steps, ext_steps))
         elif c.optimizer == "sgd":
             opt = torch.optim.SGD(params, lr=c.lr)
-            sched, ext_steps = None, max(1, steps // 2)
+            sched = None
         else:
             raise RigTwinError(f"unknown optimizer {c.optimizer!r} (expected adam or sgd)")
         # the whole training set as torch tensors once (float32): the loop indexes them, no numpy
