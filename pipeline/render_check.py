@@ -7,8 +7,8 @@ LED and scale) and the photo of the true sample (its SVBRDF on the heightfield m
 configurations the protocol shot and at others, and compares them over the sample's pixels:
 
 * relative RMS, sqrt(sum (r - t)^2 / sum t^2), evaluate's block convention: pixels box-filtered
-  in blocks of about ``evaluate.REFLECTANCE_BLOCK`` texels (at 1/16 scale a pixel covers 3
-  texels: blocks of 1 pixel) before the sums;
+  in blocks of about ``evaluate.REFLECTANCE_BLOCK`` texels before the sums (``block_pixels``: at
+  1/16 scale a frontal pixel covers 3 texels, blocks of 1 pixel; 1/8: 3 pixels; 1/4: 5 pixels);
 * SSIM (Wang et al. 2004: Gaussian window sigma 1.5, C1 = (0.01 D)^2, C2 = (0.03 D)^2, D the
   truth's 99th percentile over the mask) of the luminance, mean over the sample's pixels.
 
@@ -59,6 +59,15 @@ def compare(recon, truth, mask, block: int = 1) -> dict:
         return {"rel_rms": None, "ssim": None, "pixels": int(mask.sum())}
     return {"rel_rms": math.sqrt(e2 / t2) if t2 > 0 else None, "ssim": ssim(yr, yt, mask, max(d, 1e-12)),
             "pixels": int(mask.sum())}
+
+
+def block_pixels(rig, grid: dict, scale: float) -> int:
+    """Side in pixels of the blocks of about ``evaluate.REFLECTANCE_BLOCK`` texels: the texel
+    spacing over the frontal pixel footprint (rig.camera.footprint at full scale) at ``scale``."""
+    from pipeline.evaluate import REFLECTANCE_BLOCK
+
+    px = rig.camera.footprint / scale
+    return max(1, round(REFLECTANCE_BLOCK * float(grid["spacing_m"]) / px))
 
 
 def material_placement(rig, scene, sample, grid: dict, window=None):
@@ -148,6 +157,7 @@ def closed_loop(scene, rig, model, sample_index: int, configurations, *, scale: 
         key = B.register_model(model)
         mat = {s.name: B.btf_dict(key, uv_scale, uv_off, parallax=parallax)}
     rows, images = [], []
+    blk = block_pixels(rig, grid, scale)
     it = configurations
     if progress:
         from tqdm import tqdm
@@ -164,10 +174,10 @@ def closed_loop(scene, rig, model, sample_index: int, configurations, *, scale: 
             m = sample_mask(scene, rig, q, scale, box)
             v, lgt = directions_from_joints(q)
             row = {"label": label, "view_elevation_deg": math.degrees(math.asin(max(-1, min(1, v[2])))),
-                   "light_elevation_deg": math.degrees(math.asin(max(-1, min(1, lgt[2])))), **compare(r, t, m)}
+                   "light_elevation_deg": math.degrees(math.asin(max(-1, min(1, lgt[2])))), **compare(r, t, m, blk)}
             if noise_floor:  # the truth against itself with another seed: Monte Carlo noise alone
                 t2 = render_radiance(scene, rig, q, lighting="led", scale=scale, spp=spp, seed=seed + 1)
-                nf = compare(t2, t, m)
+                nf = compare(t2, t, m, blk)
                 row["noise_rel_rms"], row["noise_ssim"] = nf["rel_rms"], nf["ssim"]
             rows.append(row)
             if keep_images:
@@ -176,7 +186,8 @@ def closed_loop(scene, rig, model, sample_index: int, configurations, *, scale: 
                 B.release_model(key)
     finally:
         B.release_model(key)
-    out = {"sample": s.name, "parallax": bool(parallax), "scale": scale, "spp": spp, "configurations": rows}
+    out = {"sample": s.name, "parallax": bool(parallax), "scale": scale, "spp": spp, "block_pixels": blk,
+           "configurations": rows}
     above = [r["rel_rms"] for r in rows if r["view_elevation_deg"] > 20 and r["rel_rms"] is not None]
     out["rel_rms_max_above_20deg"] = max(above) if above else None
     ss = [r["ssim"] for r in rows if r["ssim"] is not None]
@@ -186,8 +197,10 @@ def closed_loop(scene, rig, model, sample_index: int, configurations, *, scale: 
     return out
 
 
-def truth_model(scene, rig, sample_index: int, light, view, crop: int = 48):
-    """A sampled RenderModel of the twin's truth (local reflection, pipeline.btf.truth) at the
+def truth_model(scene, rig, sample_index: int, light, view, crop: int = 48, *, shadowed: bool = False,
+                supersample: int = 1):
+    """A sampled RenderModel of the twin's truth (pipeline.btf.truth.truth_abrdf: local reflection,
+    with ``shadowed`` the cast shadows, each texel the mean of ``supersample``^2 points) at the
     given directions on the centred crop x crop texels of the sample's extract, with its true
     heightfield, and its placement: (model, grid dict, (row0, col0))."""
     from pipeline.btf.render_model import model_from_arrays
@@ -198,7 +211,8 @@ def truth_model(scene, rig, sample_index: int, light, view, crop: int = 48):
     n = s.resolution
     r0 = (n - crop) // 2
     win = (slice(r0, r0 + crop), slice(r0, r0 + crop))
-    v = truth_abrdf(scene, rig, sample_index, light, view, window=win)
+    v = truth_abrdf(scene, rig, sample_index, light, view, window=win, shadowed=shadowed,
+                    supersample=supersample)
     (cx, cy), side = slot_placement(rig, s.slot)
     sp = side / n
     h = s.maps["height"][win].astype(np.float32) / sp
@@ -249,10 +263,16 @@ class LocalDenseTruth:
     light directions (from the sample's centre) each with a ring of ``ring_deg`` (covering the
     directions across the crop: about 0.4 deg at 902 mm), all pairs, plus ``global_dirs`` x
     ``global_dirs`` for the light of indirect bounces. A BTF no protocol could shoot (its
-    configurations follow the photo), to isolate the renderer's error from the sampling's."""
+    configurations follow the photo), to isolate the renderer's error from the sampling's.
+    What a photo records of a texel: its mean over its square (``supersample`` 4: a texel's
+    centre value is not its mean where the gloss varies within it; shantung at a 30 deg view,
+    1/4 scale with parallax: 0.084 rel RMS with centre values, 0.019 with means) and the cast
+    shadows (``shadowed``); the masking is the renderer's parallax lookup."""
 
-    def __init__(self, scene, rig, sample_index, global_dirs, crop: int = 48, ring_deg: float = 1.5):
+    def __init__(self, scene, rig, sample_index, global_dirs, crop: int = 48, ring_deg: float = 1.5, *,
+                 shadowed: bool = True, supersample: int = 4):
         self.scene, self.rig, self.sample, self.crop, self.ring_deg = scene, rig, sample_index, crop, ring_deg
+        self.shadowed, self.supersample = shadowed, supersample
         self.g = np.asarray(global_dirs, float)
         self.shape_hint = (crop, crop)
         _, self.grid, self.window = truth_model(scene, rig, sample_index, self.g[:1], self.g[:1], crop)
@@ -271,4 +291,5 @@ class LocalDenseTruth:
         Vs.append(np.repeat(v, len(lgt) + len(self.g), 0))
         L, V = np.concatenate(Ls), np.concatenate(Vs)
         keep = (L[:, 2] > 0.02) & (V[:, 2] > 0.02)
-        return truth_model(self.scene, self.rig, self.sample, L[keep], V[keep], self.crop)[0]
+        return truth_model(self.scene, self.rig, self.sample, L[keep], V[keep], self.crop, shadowed=self.shadowed,
+                           supersample=self.supersample)[0]

@@ -33,6 +33,11 @@ def add_parser(sub, name):
                    help="the twin's truth on N Fibonacci views x N lights instead of BTF_OR_MODEL")
     p.add_argument("--ring-deg", type=positive_float, default=1.5, help="--truth-dense: ring around each photo's directions")
     p.add_argument("--crop", type=positive_int, default=48, help="--truth-dense: centred crop side in texels (default 48)")
+    p.add_argument("--supersample", type=positive_int, default=4, metavar="K",
+                   help="--truth-dense: each texel's value the mean of K x K points over its area (default 4; "
+                        "1: its centre)")
+    p.add_argument("--unshadowed", action="store_true",
+                   help="--truth-dense: local reflection only (no cast shadows of the relief)")
     p.add_argument("--window", help="maps' origin row0,col0 on the BTF grid (models; default: the one the fit "
                                     "recorded, else 0,0)")
     p.add_argument("--images", action="store_true", help="write truth / reconstruction / difference PNGs")
@@ -82,10 +87,12 @@ def run(args) -> int:
     if args.truth_dense:
         d = fibonacci(args.truth_dense)
         d = d[d[:, 2] >= math.sin(rig.geometry.min_elevation)]
-        model = RC.LocalDenseTruth(scene, rig, args.sample, d, args.crop, args.ring_deg)
+        model = RC.LocalDenseTruth(scene, rig, args.sample, d, args.crop, args.ring_deg,
+                                   shadowed=not args.unshadowed, supersample=args.supersample)
         g, window = model.grid, model.window
         source = (f"truth: {len(d)} x {len(d)} Fibonacci directions plus each photo's view and light with a "
-                  f"{args.ring_deg:g} deg ring (all pairs), {args.crop}^2 texels")
+                  f"{args.ring_deg:g} deg ring (all pairs), {args.crop}^2 texels, each the mean of "
+                  f"{args.supersample}^2 points, {'no shadows' if args.unshadowed else 'cast shadows'}")
     else:
         if not args.model:
             raise RigTwinError("give BTF_OR_MODEL or --truth-dense N")

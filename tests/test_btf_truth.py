@@ -48,3 +48,34 @@ def test_cli_fit_pca_on_truth(tmp_path, capsys):
     assert m["data"]["n_configurations"] > 1000 and m["data"]["shape"] == [8, 8]
     assert 0 < m["rms"] < m["baselines"]["interp_nearest"]["rms_heldout_angles"] * 5
     assert m["baselines"]["pca16"]["rms"] <= m["baselines"]["pca8"]["rms"] + 1e-9  # more components never worse
+
+
+def test_truth_supersampled_is_the_texel_mean_of_the_bilinear_maps(rig):
+    """``supersample`` k gives a texel the mean of k x k points over its square. On a flat
+    Lambertian sample the ABRDF is linear in the albedo, which Mitsuba interpolates bilinearly
+    between texel centres; the mean of that interpolant over a texel's square is the centre
+    values filtered by [1, 6, 1] / 8 along each axis, and the midpoint rule on 2 x 2 sub-squares
+    (each inside one bilinear patch) integrates it exactly. Tolerance: the rays start 1e-7 m
+    (5e-4 texel) off each point, and the random albedo changes by up to 0.9 a texel: 1e-3."""
+    import dataclasses
+
+    from pipeline.btf.sampling_study import control_scene
+    from pipeline.btf.truth import truth_abrdf
+
+    sc = control_scene("scenes/default.yaml")
+    s = sc.samples[0]
+    alb = np.random.default_rng(5).uniform(0.05, 0.95, s.maps["albedo"].shape).astype(np.float32)
+    sc = dataclasses.replace(sc, samples=(dataclasses.replace(s, maps={**s.maps, "albedo": alb}),) + sc.samples[1:])
+    L = np.array([[0.3, -0.2, 0.93], [-0.5, 0.1, 0.86]])
+    L /= np.linalg.norm(L, axis=1)[:, None]
+    V = np.array([[0.0, 0.6, 0.8], [0.2, 0.2, 0.96]])
+    V /= np.linalg.norm(V, axis=1)[:, None]
+    win = (slice(20, 28), slice(30, 38))
+    big = (slice(19, 29), slice(29, 39))
+    got = truth_abrdf(sc, rig, 0, L, V, window=win, supersample=2)
+    centre = truth_abrdf(sc, rig, 0, L, V, window=big)
+    w = np.array([1.0, 6.0, 1.0]) / 8
+    want = sum(w[i] * w[j] * centre[:, i:i + 8, j:j + 8] for i in range(3) for j in range(3))
+    assert np.allclose(got, want, rtol=1e-3, atol=1e-6)
+    assert not np.allclose(got, centre[:, 1:9, 1:9], rtol=2e-2)  # the random albedo makes them differ
+    assert np.array_equal(truth_abrdf(sc, rig, 0, L, V, window=win, supersample=1), centre[:, 1:9, 1:9])

@@ -25,11 +25,18 @@ def crop_window(n: int, size: int, where: str = "centre"):
 
 
 def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chunk: int = 1 << 20,
-                variant: str | None = None) -> np.ndarray:
+                variant: str | None = None, *, shadowed: bool = False, supersample: int = 1) -> np.ndarray:
     """(P, h, w, 3) float32 true reflectance f cos(theta_l) of the texels of ``window`` (row slice,
     column slice on the sample's n x n grid, default all) of ``scene.samples[sample]`` for the P
     pairs (light_dirs[p], view_dirs[p]) (unit vectors, world frame, pointing away from the
-    surface). ``chunk`` bounds the evaluations per Dr.Jit call (memory)."""
+    surface). ``chunk`` bounds the evaluations per Dr.Jit call (memory). ``shadowed``: 0 where
+    the texel's point does not see the distant light (the relief's or the holder's cast shadow,
+    what a photo records; masking is left to the renderer's parallax lookup). ``supersample`` k:
+    each texel's value is the mean over k x k points spread evenly over its square (the texel's
+    area, as a photo's pixels and the rectification average it) instead of its centre: the
+    SVBRDF's maps are interpolated between texel centres and the gloss is not linear in them, so
+    a texel's centre value differs from its mean (shantung, a 30 deg view and a 45 deg light:
+    13 % relative RMS on 4-texel blocks, the centres' mean 4 % high)."""
     from twin.simulator import render
     from twin.simulator.scene import slot_placement
 
@@ -50,7 +57,10 @@ def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chu
     rows, cols = window if window is not None else (slice(0, n), slice(0, n))
     g = (np.arange(n) + 0.5) * (side / n) - side / 2
     gx, gy = g[cols], g[rows]
-    x, y = np.meshgrid(centre[0] + gx, centre[1] + gy)
+    ss = int(supersample)
+    if ss < 1:
+        raise RigTwinError(f"truth_abrdf: supersample {supersample} must be a positive integer")
+    x, y = render.texel_sample_points(*np.meshgrid(centre[0] + gx, centre[1] + gy), side / n, ss)
     T = x.size
     out = np.empty((len(L), T, 3), np.float32)
     per = max(1, chunk // T)
@@ -68,6 +78,9 @@ def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chu
         wo = si.to_local(mi.Vector3f(*(mi.Float(ll[:, k]) for k in range(3))))
         ok = si.is_valid() & (si.shape == mesh)
         val = bsdf.eval(mi.BSDFContext(), si, wo, ok)
+        if shadowed:
+            lw = mi.Vector3f(*(mi.Float(ll[:, k]) for k in range(3)))
+            val = dr.select(b.scene.ray_test(si.spawn_ray(lw), ok), 0.0, val)
         dr.eval(val)
         out[p0:p1] = np.stack([np.array(val[c], np.float32) for c in range(3)], -1).reshape(m, T, 3)
-    return out.reshape(len(L), len(gy), len(gx), 3)
+    return out.reshape(len(L), ss * ss, len(gy), len(gx), 3).mean(1)

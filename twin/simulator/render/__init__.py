@@ -38,12 +38,12 @@ from twin.colorimetry import (XYZ_TO_SRGB, colorchecker_rgb, colorchecker_spectr
 from twin.simulator.render.mitsuba_scene import (RX180, Built, build_scene, ceiling_radiance, frame_matrix, led_profile,
                                        profile_texture, set_led_pose, transform)
 from twin.simulator.render.radiance import LIGHTINGS, render_dict, render_radiance, subject_polygons
-from twin.simulator.render.truth import (camera_truth, frame_target_truth, led_irradiance, poses_truth, true_heightfield,
-                               true_reflectance)
+from twin.simulator.render.truth import (camera_truth, frame_target_truth, led_irradiance, poses_truth,
+                                         texel_sample_points, true_heightfield, true_reflectance)
 from twin.simulator.render.variant import MIN_LLVM, RenderError, choose_variant, llvm_major, llvm_safe, use_variant
 
 __all__ = ["LIGHTINGS", "MIN_LLVM", "RX180", "XYZ_TO_SRGB", "Built", "RenderError", "build_scene", "camera_truth",
            "ceiling_radiance", "choose_variant", "colorchecker_rgb", "colorchecker_spectra", "frame_matrix",
            "frame_target_truth", "illuminant", "illuminant_rgb", "led_irradiance", "led_profile", "llvm_major",
            "llvm_safe", "poses_truth", "profile_texture", "render_dict", "render_radiance", "set_led_pose",
-           "spectrum_xyz", "subject_polygons", "transform", "true_heightfield", "true_reflectance", "use_variant"]
+           "spectrum_xyz", "subject_polygons", "texel_sample_points", "transform", "true_heightfield", "true_reflectance", "use_variant"]

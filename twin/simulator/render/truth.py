@@ -72,6 +72,15 @@ def led_irradiance(scene: Scene, rig, q, points, normals=None) -> np.ndarray:
     return I * cos_i / r ** 2
 
 
+def texel_sample_points(x, y, spacing: float, k: int):
+    """Points spread evenly over texel squares: the centres ``x``, ``y`` (same shape, metres)
+    each with k x k offsets of the midpoint rule on a texel of side ``spacing``, as two flat
+    arrays ordered (k k, x.size): a mean over the first axis is each texel's mean."""
+    off = ((np.arange(k) + 0.5) / k - 0.5) * spacing
+    ox, oy = (a.ravel() for a in np.meshgrid(off, off))
+    return (np.ravel(x)[None, :] + ox[:, None]).ravel(), (np.ravel(y)[None, :] + oy[:, None]).ravel()
+
+
 def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None = None,
                      supersample: int = 1) -> np.ndarray:
     """(k, k, 3) true reflectance of every extracted texel (``twin.simulator.scene.extract_window``; the whole
@@ -102,11 +111,8 @@ def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None 
     Cc, _ = instrument_pose(rig, scene, q, "camera")
     Cl, _ = instrument_pose(rig, scene, q, "light")
     g = (np.arange(n) + 0.5) * d - side / 2
-    off = ((np.arange(k) + 0.5) / k - 0.5) * d
-    ox, oy = (a.ravel() for a in np.meshgrid(off, off))
     x, y = np.meshgrid(centre[0] + g[cs], centre[1] + g[rs])
-    X = (x.ravel()[None, :] + ox[:, None]).ravel()  # (k k, n n): one launch for every ray
-    Y = (y.ravel()[None, :] + oy[:, None]).ravel()
+    X, Y = texel_sample_points(x, y, d, k)  # (k k, n n): one launch for every ray
     o = mi.Point3f(mi.Float(X + 1e-7), mi.Float(Y + 1e-7), mi.Float(np.full(X.size, 0.05)))
     si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
     si.wi = si.to_local(dr.normalize(mi.Point3f(*map(float, Cc)) - si.p))
