@@ -131,6 +131,38 @@ def test_neural_epochs_set_the_steps(rng):
     assert info["steps"] == 7 and [h[0] for h in info["monitor"]["history"]] == [5, 7]
 
 
+def test_neural_short_batch_keeps_the_samples_per_step(rng):
+    """Fewer training texels than ``batch``: each step's loss takes loss_angles x batch / texels
+    configurations per texel (at most all of them), so a tiny crop's fit sees as many samples a
+    step as a large one's (issue 25: a 2 x 2 crop's densest nested pattern fitted worse than the
+    sparser one at 256 configurations a step)."""
+    data = _tiny(rng)  # 60 configurations
+    wh = D.fit_whitening(data.values)
+    y = D.preprocess(data.values, wh)
+
+    def used(texels, loss_angles):
+        net = N.NeuralBTF(data.n_angles, N.NeuralConfig(steps=2, batch=8, loss_angles=loss_angles, width=8,
+                                                        monitor_texels=0, extend=0))
+        return net.fit(y, data.light, data.view, np.arange(texels), seed=0, whitening=wh)["loss_configurations"]
+
+    assert used(8, 4) == 4 and used(20, 4) == 4  # a full batch: loss_angles
+    assert used(2, 4) == 16 and used(1, 4) == 32  # 4 x 8 / 2, 4 x 8 / 1
+    assert used(1, 16) == 60 and used(20, 0) == 60  # capped at every configuration; 0: all
+
+
+def test_solved_latent_layer_encodes_to_the_given_latents(rng):
+    """A warm start's encoder: its last layer solved so that the texels encode to given latents
+    (36 distinct random texels, 320 features: an exact solution exists; float32 layers: 1e-4)."""
+    data = _tiny(rng)
+    y = rng.normal(0, 1, data.values.shape).astype(np.float32)
+    net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=4, width=8))
+    want = rng.normal(0, 1, (data.n_texels, 4))
+    net.order = D.abrdf_order(data.light, data.view)  # as fit sets it
+    assert np.abs(net.encode(y) - want).max() > 0.5  # not by chance before
+    net.solve_latent_layer(y, data.light, data.view, want)
+    assert np.allclose(net.encode(y), want, atol=1e-4)
+
+
 def test_fit_verdict_says_what_the_model_loses():
     from pipeline.btf.fit import verdict
 

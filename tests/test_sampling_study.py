@@ -73,17 +73,32 @@ def test_glossy_error_falls_with_density_on_nested_patterns(tmp_path, controls):
     assert all(b <= a for a, b in zip(out, out[1:])), out  # nested hulls grow
 
 
+def test_neural_error_falls_with_density_on_nested_patterns(tmp_path, controls):
+    """The same control for the neural model with the study's defaults (1500 steps; warm starts
+    of at least 300 steps and 100 passes over the configurations, from the previous fit's
+    latents) on 2 x 2 texels. It rose at 60 views (0.0616 to 0.0696 at 1000 pairs) while each
+    step's loss took 256 of the 3569 configurations and a warm fit's encoder handed the decoder
+    random latents; now 0.1312, 0.0887, 0.0567, 0.0377 (at 4 texels 0.1333, 0.0850, 0.0523,
+    0.0457). About 40 s."""
+    res = _study(tmp_path, controls, 1, ("nested",), (10, 20, 37, 60), models=("neural",))
+    rel = [r["models"]["neural8"]["rel"] for r in res["rows"]]
+    assert all(b < a for a, b in zip(rel, rel[1:])), rel
+
+
 def test_neural_warm_starts_stay_within_a_pattern(tmp_path, controls):
     """Each pattern's sparsest neural fit is cold; its denser ones start from that pattern's
     previous fit (decoder and encoder convolutions), never from another pattern's, whose
     configurations the encoder sees in another order."""
-    res = _study(tmp_path, controls, 1, ("fibonacci", "nested"), (10, 20), models=("neural",), steps=40, warm_steps=20)
+    res = _study(tmp_path, controls, 1, ("fibonacci", "nested"), (10, 20), models=("neural",), steps=40, warm_steps=20,
+                 warm_passes=60)
     rows = sorted(res["rows"], key=lambda r: r["n_configurations"])
     seen = set()
     for r in rows:
         e = r["models"]["neural8"]
         assert e["warm_start"] == (r["pattern"] in seen), (r["pattern"], r["views_requested"])
-        assert e["steps"] == (20 if e["warm_start"] else 40)
+        # a warm fit: warm_steps, or more for warm_passes over the configurations (4 texels: 2048 a step)
+        assert e["steps"] == (max(20, math.ceil(60 * r["n_configurations"] / min(r["n_configurations"], 2048)))
+                              if e["warm_start"] else 40)
         seen.add(r["pattern"])
 
 

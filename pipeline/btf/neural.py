@@ -127,7 +127,10 @@ class NeuralConfig:
     batch: int = 32
     """texels per step (thesis: 5)"""
     loss_angles: int = 256
-    """configurations per texel in each step's loss (0: all)"""
+    """configurations per texel in each step's loss (0: all). With fewer training texels than
+    ``batch`` the step's samples stay batch x loss_angles: loss_angles x batch / texels per texel
+    (issue 25: on a 2 x 2 crop 256 of a nested pattern's 3569 configurations per step left its
+    densest fit behind the sparser one, 0.0739 against 0.0511)"""
     lr: float = 2e-3
     """learning rate (thesis SGD: 0.05)"""
     optimizer: str = "adam"
@@ -170,6 +173,13 @@ class NeuralConfig:
     last state)"""
     monitor_every: int = 250
     """steps between monitor evaluations"""
+
+    def loss_configurations(self, n_configurations: int, n_texels: int) -> int:
+        """Configurations per texel in each step's loss (``loss_angles``, scaled up when the
+        training texels are fewer than ``batch``; at most all)."""
+        if not self.loss_angles:
+            return n_configurations
+        return min(n_configurations, self.loss_angles * self.batch // max(1, min(self.batch, n_texels)))
 
 
 class NeuralBTF:
@@ -228,6 +238,7 @@ class NeuralBTF:
         lin0, rest = self.decoder[first], self.decoder[first + 1:]
         dirs_in = half_vector_module(0)(dirs) if c.half_vector else dirs
         n_ramp = int(round(c.ramp * steps))
+        n_ang = c.loss_configurations(P, len(texels))
         monitor = _Monitor(self, y, Xe, dirs, texels, whitening, seed, c) if c.monitor_texels else None
         best = None
         self.encoder.train()
@@ -243,8 +254,7 @@ class NeuralBTF:
             while step < end:
                 b = torch.from_numpy(texels[rng.choice(len(texels), size=min(c.batch, len(texels)), replace=False)])
                 z = self.encoder(Xe[b])  # (B, k)
-                ang = torch.arange(P) if not c.loss_angles or c.loss_angles >= P else torch.from_numpy(
-                    np.sort(rng.choice(P, c.loss_angles, replace=False)))
+                ang = torch.arange(P) if n_ang >= P else torch.from_numpy(np.sort(rng.choice(P, n_ang, replace=False)))
                 target = Yt[b][:, ang]  # (B, S, 3)
                 # first layer split into its latent and direction columns: (B, 1, w) + (1, S, w), the
                 # same function as decoder(cat(z, dirs)) without building the (B, S, k + 4) input
@@ -298,8 +308,8 @@ class NeuralBTF:
             bar.close()
         self.encoder.eval()
         info = {"loss": smooth, "train_time_s": time.perf_counter() - t0, "cpu_time_s": time.process_time() - c0,
-                "steps": end, "extended_cycles": extended, "samples_per_s": end * min(c.batch, len(texels)) * (
-                    P if not c.loss_angles or c.loss_angles >= P else c.loss_angles) / max(time.perf_counter() - t0, 1e-9),
+                "steps": end, "extended_cycles": extended, "loss_configurations": n_ang,
+                "samples_per_s": end * min(c.batch, len(texels)) * n_ang / max(time.perf_counter() - t0, 1e-9),
                 "threads": torch.get_num_threads()}
         if monitor is not None:
             # keep the best state seen on the monitor: a late divergence cannot be the result
@@ -309,6 +319,28 @@ class NeuralBTF:
                                      "best_step": best[0], "best_rms": best[1], "pca_rms": monitor.pca_rms,
                                      "history": history}})
         return info
+
+    def solve_latent_layer(self, y, light, view, latents, ridge: float = 1e-6):
+        """Set the encoder's last (fully connected) layer so that the texels of y (P, T, 3) at
+        configurations (light, view) encode to ``latents`` (T, k): the least-squares solution of
+        the smallest norm (ridge ``ridge`` x the features' mean energy) on the features of the
+        layers before it. A warm start from a fit on other configurations: its decoder, and the
+        latents it gave these texels, carry over; a fresh last layer would hand the decoder
+        random latents (issue 25)."""
+        torch = torch_module()
+        self.order = abrdf_order(light, view)
+        with torch.no_grad():
+            feats = self.encoder[:-1](self._enc_input(y, np.arange(y.shape[1]))).double()  # (T, D)
+            z = torch.from_numpy(np.asarray(latents, np.float64))
+            fm, zm = feats.mean(0), z.mean(0)
+            fc, zc = feats - fm, z - zm
+            gram = fc @ fc.T
+            lam = ridge * max(float(torch.trace(gram)) / len(gram), 1e-30)
+            coef = torch.linalg.solve(gram + lam * torch.eye(len(gram), dtype=gram.dtype), zc)  # (T, k)
+            w = coef.T @ fc  # (k, D): the minimum-norm map of the centred features to the centred latents
+            last = self.encoder[-1]
+            last.weight.copy_(w.to(last.weight.dtype))
+            last.bias.copy_((zm - w @ fm).to(last.bias.dtype))
 
     def encode(self, y, batch: int = 256) -> np.ndarray:
         """(T, k) latent map of all texels of y (P, T, 3) (the training configurations)."""

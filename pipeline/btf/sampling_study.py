@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -244,7 +245,8 @@ def control_scene(scene_path, seed: int | None = None):
 
 
 def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int = 32, models=MODELS,
-                   latent: int = 8, steps: int = 1500, warm_steps: int | None = 300, hours: str = "estimate",
+                   latent: int = 8, steps: int = 1500, warm_steps: int | None = 300, warm_latents: bool = True,
+                   warm_passes: float = 100.0, hours: str = "estimate",
                    n_reference: int = 1000, seed: int = 0, target: float | None = None, budget_hours: float | None = None,
                    divide_cosine: bool = True, rig_path=None, progress: bool = False, log=print) -> dict:
     """For each sample (default: all of the scene's), pattern and view count: the twin's truth at
@@ -256,7 +258,11 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
     pattern's fits after its sparsest start from its previous (sparser) fit: the decoder (it maps
     a latent and directions to values, whatever the pattern) and the encoder's convolutions (its
     last layer's size is the pattern's configuration count), and take ``warm_steps`` steps instead of
-    ``steps``; None: every row a fresh fit of ``steps``. ``divide_cosine`` False: the models see
+    ``steps``, or more where that is under ``warm_passes`` passes over the pattern's configurations
+    in the loss; None: every row a fresh fit of ``steps``. With ``warm_latents`` the encoder's last
+    layer is solved so that the texels start at the previous fit's latents
+    (``NeuralBTF.solve_latent_layer``), and the warm fit starts where the previous fit ended.
+    ``divide_cosine`` False: the models see
     the reflectance itself (the study before issue 25, for comparison). Writes OUT/sampling.json, sampling.png."""
     from twin.planner.rig import DEFAULT_RIG, load_rig
     from twin.simulator.scene import load_scene
@@ -318,16 +324,22 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
                 N.set_determinism(seed)
                 # extend 0: every row trains the steps it is given (on a crop of k texels or fewer
                 # PCA(k) is exact, so an extension of the fit against it would always run)
-                net = N.NeuralBTF(data.n_angles, N.NeuralConfig(latent=latent, steps=warm_steps if warm else steps, extend=0))
+                cfg = N.NeuralConfig(latent=latent, steps=steps, extend=0)
+                if warm:  # at least warm_passes over the pattern's configurations in the loss
+                    per = cfg.loss_configurations(data.n_angles, data.n_texels)
+                    cfg = replace(cfg, steps=max(warm_steps, math.ceil(warm_passes * data.n_angles / per)))
+                net = N.NeuralBTF(data.n_angles, cfg)
                 if warm:
-                    decoder, encoder = previous[name]
+                    decoder, encoder, z_prev = previous[name]
                     net.decoder.load_state_dict(decoder)
                     own = net.encoder.state_dict()  # the convolutions carry over; the last layer's size is the pattern's
                     net.encoder.load_state_dict({k: v if v.shape == own[k].shape else own[k] for k, v in encoder.items()})
+                    if warm_latents:  # the last layer solved to give the texels the previous fit's latents
+                        net.solve_latent_layer(y, L, V, z_prev)
                 info = net.fit(y, L, V, np.arange(data.n_texels), seed=seed, progress=False, whitening=wh)
-                previous[name] = ({k: v.clone() for k, v in net.decoder.state_dict().items()},
-                                  {k: v.clone() for k, v in net.encoder.state_dict().items()})
                 z = net.encode(y)
+                previous[name] = ({k: v.clone() for k, v in net.decoder.state_dict().items()},
+                                  {k: v.clone() for k, v in net.encoder.state_dict().items()}, z)
                 e = error_summary(D.postprocess(net.decode(z, rl, rv), wh) * cos_ref, ref.values, low, inside)
                 e.update({"train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"], "steps": info["steps"],
                           "warm_start": warm})
@@ -347,7 +359,8 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
               "hours_note": estimate_hours.__doc__.split("\n\n")[0] if hours == "estimate" else "twin.planner.plan.make_plan",
               "error": "relative RMS at the reference pairs, RMS(est - true) / RMS(true) (as evaluate reports reflectance)",
               "bands_note": "bands of the lower elevation of the (light, view) pair, degrees",
-              "worst_fraction": WORST_FRACTION, "divide_cosine": divide_cosine, "neural": {"steps": steps, "warm_steps": warm_steps},
+              "worst_fraction": WORST_FRACTION, "divide_cosine": divide_cosine, "neural": {"steps": steps, "warm_steps": warm_steps, "warm_passes": warm_passes,
+                                                                        "warm_latents": warm_latents},
               "rows": rows}
     if target is not None or budget_hours is not None:
         result["recommendation"] = recommend(rows, target, budget_hours)
