@@ -5,7 +5,10 @@
    benchmarks/decode_bench.py (pipeline.btf.export.decode) on the same queries;
 2. time per closed-loop photo (render_radiance of the default scene, LED, the sample's region)
    with sample 0 as its SVBRDF (btf_svbrdf) and as a sampled / PCA / neural btf material of the
-   twin's truth, at the given scales and spp (second call of each: the kernel compiled).
+   twin's truth, at the given scales and spp (second call of each: the kernel compiled);
+3. time per material preview (twin.simulator.preview.render_preview: the draped cloth, 160 x 160
+   px, sky and sun, path depth 3) of each model at the given spp (second call of each). The
+   cloth has no analytic SVBRDF to set beside them: the twin's SVBRDF is a sample in its holder.
 
     python benchmarks/btf_render_bench.py [--queries 200000] [--scales 1/16,1/8] [--spp 4,16,64]
 
@@ -129,6 +132,22 @@ def main(argv=None):
                     best = min(best, time.perf_counter() - t0) if rep else best
                 row.append(f"{best:.2f}")
             print(f"| {sc} | {spp} | " + " | ".join(row) + " |")
+    print()
+    print("time per material preview (s), 160 x 160 px, the cloth tiled 4 x 4")
+    from twin.simulator.preview import render_preview
+
+    print("| spp | " + " | ".join(models) + " |")
+    print("| --- | " + " | ".join("---" for _ in models) + " |")
+    for spp in (int(x) for x in a.spp.split(",")):
+        row = []
+        for m in models.values():
+            best = 1e9
+            for rep in range(2):
+                t0 = time.perf_counter()
+                render_preview(m, spp=spp, seed=rep)
+                best = min(best, time.perf_counter() - t0) if rep else best
+            row.append(f"{best:.2f}")
+        print(f"| {spp} | " + " | ".join(row) + " |")
 
 
 if __name__ == "__main__":
