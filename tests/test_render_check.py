@@ -13,8 +13,8 @@ ARGS = ["render-check", "scenes/default.yaml", "--truth-dense", "6", "--elevatio
 
 def test_render_check_of_the_truth_is_within_the_render_noise(tmp_path):
     """Rendered through the btf material, the truth's own BTF differs from the photo of the true
-    sample by less than two photos of the true sample with different seeds do (measured 0.246
-    against 0.370): a wrong lookup (angles, texels, units) would put it far above."""
+    sample by less than two photos of the true sample with different seeds do (measured 0.209
+    against 0.370; 0.246 with texel-centre values): a wrong lookup (angles, texels, units) would put it far above."""
     assert main(ARGS + ["--scale", "1/16", "--out", str(tmp_path)]) == 0
     res = json.loads((tmp_path / "render_check.json").read_text())
     (c,) = res["configurations"]
