@@ -129,8 +129,8 @@ class NeuralConfig:
     loss_angles: int = 256
     """configurations per texel in each step's loss (0: all). With fewer training texels than
     ``batch`` the step's samples stay batch x loss_angles: loss_angles x batch / texels per texel
-    (issue 25: on a 2 x 2 crop 256 of a nested pattern's 3569 configurations per step left its
-    densest fit behind the sparser one, 0.0739 against 0.0511)"""
+    (issue 25: on a 2 x 2 crop, 256 of a nested pattern's 3569 configurations a step left its
+    cold 60-view fit at 0.0696 against 0.0537 at 37 views; with the batch's samples 0.0421 and 0.0399)"""
     lr: float = 2e-3
     """learning rate (thesis SGD: 0.05)"""
     optimizer: str = "adam"
