@@ -1,7 +1,7 @@
 """The sampling study's six-row run with its neural rows (issue 25), side by side in one run:
-the warm starts before 2026-12-20 (300 steps, the encoder's last layer fresh) against the
-defaults (the last layer solved to the previous fit's latents, at least 100 passes over the
-pattern's configurations). Prints per row the neural(8) relative error, its steps and the
+the warm starts before 2026-12-20 (300 steps, the encoder's last layer fresh, one torch thread)
+against the defaults (the last layer solved to the previous fit's latents, at least 100 passes
+over the pattern's configurations, all cores). Prints per row the neural(8) relative error, its steps and the
 row's time, and each variant's wall time and the ratio.
 
     python benchmarks/sampling_study_bench.py [--sample 0] [--crop 32] [--out /tmp/sampling_bench]
@@ -15,8 +15,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-VARIANTS = (("before (warm 300 steps, fresh last layer)", {"warm_passes": 0, "warm_latents": False}),
-            ("defaults", {}))
+VARIANTS = (("before (warm 300 steps, fresh last layer, 1 thread)", {"warm_passes": 0, "warm_latents": False,
+                                                                    "threads": 1}),
+            ("defaults (all cores)", {}))
 
 
 def main(argv=None):

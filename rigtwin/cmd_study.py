@@ -41,6 +41,9 @@ def add_parser(sub, name):
     p.add_argument("--reference", type=positive_int, default=1000, help="sampling: reference (light, view) pairs")
     p.add_argument("--variants", type=positive_int, default=3, help="unified: training variants per material kind")
     p.add_argument("--neural-steps", type=positive_int, default=3000, help="unified: steps of each per-material neural(8) reference")
+    p.add_argument("--threads", type=nonnegative_int, default=0,
+                   help="sampling: torch threads of the neural fits (default 0: all cores; the same seed and count "
+                        "give the same figures)")
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--no-progress", action="store_true")
 
@@ -81,6 +84,7 @@ def run(args) -> int:
                                 samples=None if args.sample is None else [args.sample], crop=args.crop or 32,
                                 models=[m.strip() for m in args.models.split(",") if m.strip()],
                                 steps=args.steps or 1500, warm_steps=args.warm_steps or None, hours=args.hours,
+                                threads=args.threads or None,
                                 n_reference=args.reference, seed=args.seed, target=args.target,
                                 budget_hours=args.budget, divide_cosine=not args.keep_cosine, progress=prog)
         if "recommendation" in res:

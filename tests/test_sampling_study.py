@@ -80,7 +80,7 @@ def test_neural_error_falls_with_density_on_nested_patterns(tmp_path, controls):
     step's loss took 256 of the 3569 configurations and a warm fit's encoder handed the decoder
     random latents; now 0.1312, 0.0887, 0.0567, 0.0377 (at 4 texels 0.1333, 0.0850, 0.0523,
     0.0457). About 40 s."""
-    res = _study(tmp_path, controls, 1, ("nested",), (10, 20, 37, 60), models=("neural",))
+    res = _study(tmp_path, controls, 1, ("nested",), (10, 20, 37, 60), models=("neural",), threads=1)
     rel = [r["models"]["neural8"]["rel"] for r in res["rows"]]
     assert all(b < a for a, b in zip(rel, rel[1:])), rel
 

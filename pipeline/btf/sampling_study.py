@@ -32,6 +32,7 @@ every configuration of the sparser one.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -246,7 +247,7 @@ def control_scene(scene_path, seed: int | None = None):
 
 def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int = 32, models=MODELS,
                    latent: int = 8, steps: int = 1500, warm_steps: int | None = 300, warm_latents: bool = True,
-                   warm_passes: float = 100.0, hours: str = "estimate",
+                   warm_passes: float = 100.0, threads: int | None = None, hours: str = "estimate",
                    n_reference: int = 1000, seed: int = 0, target: float | None = None, budget_hours: float | None = None,
                    divide_cosine: bool = True, rig_path=None, progress: bool = False, log=print) -> dict:
     """For each sample (default: all of the scene's), pattern and view count: the twin's truth at
@@ -262,7 +263,8 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
     in the loss; None: every row a fresh fit of ``steps``. With ``warm_latents`` the encoder's last
     layer is solved so that the texels start at the previous fit's latents
     (``NeuralBTF.solve_latent_layer``), and the warm fit starts where the previous fit ended.
-    ``divide_cosine`` False: the models see
+    ``threads``: torch threads of the neural fits (None: all cores; the same seed and count give
+    the same figures). ``divide_cosine`` False: the models see
     the reflectance itself (the study before issue 25, for comparison). Writes OUT/sampling.json, sampling.png."""
     from twin.planner.rig import DEFAULT_RIG, load_rig
     from twin.simulator.scene import load_scene
@@ -321,7 +323,7 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
                 from . import neural as N
 
                 warm = name in previous and warm_steps is not None
-                N.set_determinism(seed)
+                N.set_determinism(seed, threads or os.cpu_count())
                 # extend 0: every row trains the steps it is given (on a crop of k texels or fewer
                 # PCA(k) is exact, so an extension of the fit against it would always run)
                 cfg = N.NeuralConfig(latent=latent, steps=steps, extend=0)
@@ -360,7 +362,7 @@ def sampling_study(scene, patterns, views, out_dir, *, samples=None, crop: int =
               "error": "relative RMS at the reference pairs, RMS(est - true) / RMS(true) (as evaluate reports reflectance)",
               "bands_note": "bands of the lower elevation of the (light, view) pair, degrees",
               "worst_fraction": WORST_FRACTION, "divide_cosine": divide_cosine, "neural": {"steps": steps, "warm_steps": warm_steps, "warm_passes": warm_passes,
-                                                                        "warm_latents": warm_latents},
+                                                                        "warm_latents": warm_latents, "threads": threads},
               "rows": rows}
     if target is not None or budget_hours is not None:
         result["recommendation"] = recommend(rows, target, budget_hours)
