@@ -30,6 +30,14 @@ def _frac(t):
     return float(a) / float(b) if b else float(a)
 
 
+def _second_call(fn) -> float:
+    """Seconds of fn(1), after fn(0) has compiled its kernels."""
+    fn(0)
+    t0 = time.perf_counter()
+    fn(1)
+    return time.perf_counter() - t0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--queries", type=int, default=200_000)
@@ -125,12 +133,9 @@ def main(argv=None):
                 if name != "svbrdf":
                     uvs, uvo = material_placement(rig, scene, s, g, (sw[0] + 70, sw[2] + 70))
                     mat = {s.name: B.btf_dict(keys[name], uvs, uvo)}
-                best = 1e9
-                for rep in range(2):
-                    t0 = time.perf_counter()
-                    R.render_radiance(scene, rig, q, scale=_frac(sc), spp=spp, seed=rep, materials=mat)
-                    best = min(best, time.perf_counter() - t0) if rep else best
-                row.append(f"{best:.2f}")
+                t = _second_call(lambda rep: R.render_radiance(scene, rig, q, scale=_frac(sc), spp=spp, seed=rep,
+                                                               materials=mat))
+                row.append(f"{t:.2f}")
             print(f"| {sc} | {spp} | " + " | ".join(row) + " |")
     print()
     print("time per material preview (s), 160 x 160 px, the cloth tiled 4 x 4")
@@ -141,12 +146,7 @@ def main(argv=None):
     for spp in (int(x) for x in a.spp.split(",")):
         row = []
         for m in models.values():
-            best = 1e9
-            for rep in range(2):
-                t0 = time.perf_counter()
-                render_preview(m, spp=spp, seed=rep)
-                best = min(best, time.perf_counter() - t0) if rep else best
-            row.append(f"{best:.2f}")
+            row.append(f"{_second_call(lambda rep: render_preview(m, spp=spp, seed=rep)):.2f}")
         print(f"| {spp} | " + " | ".join(row) + " |")
 
 

@@ -55,8 +55,9 @@ def test_truth_supersampled_is_the_texel_mean_of_the_bilinear_maps(rig):
     Lambertian sample the ABRDF is linear in the albedo, which Mitsuba interpolates bilinearly
     between texel centres; the mean of that interpolant over a texel's square is the centre
     values filtered by [1, 6, 1] / 8 along each axis, and the midpoint rule on 2 x 2 sub-squares
-    (each inside one bilinear patch) integrates it exactly. Tolerance: the rays start 1e-7 m
-    (5e-4 texel) off each point, and the random albedo changes by up to 0.9 a texel: 1e-3."""
+    (each inside one bilinear patch) integrates it exactly. Tolerance: Mitsuba's float32 hit
+    points and uv (1e-7 of the 64-texel range, 6e-6 texel, times the random albedo's steps of up
+    to 0.9 a texel) leave up to 2.6e-4 relative (measured): 1e-3."""
     import dataclasses
 
     from pipeline.btf.sampling_study import control_scene

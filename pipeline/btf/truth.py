@@ -75,11 +75,10 @@ def truth_abrdf(scene, rig, sample: int, light_dirs, view_dirs, window=None, chu
         vv = np.repeat(V[p0:p1], T, axis=0)
         ll = np.repeat(L[p0:p1], T, axis=0)
         si.wi = si.to_local(mi.Vector3f(*(mi.Float(vv[:, k]) for k in range(3))))
-        wo = si.to_local(mi.Vector3f(*(mi.Float(ll[:, k]) for k in range(3))))
+        lw = mi.Vector3f(*(mi.Float(ll[:, k]) for k in range(3)))  # world frame: the shadow ray's too
         ok = si.is_valid() & (si.shape == mesh)
-        val = bsdf.eval(mi.BSDFContext(), si, wo, ok)
+        val = bsdf.eval(mi.BSDFContext(), si, si.to_local(lw), ok)
         if shadowed:
-            lw = mi.Vector3f(*(mi.Float(ll[:, k]) for k in range(3)))
             val = dr.select(b.scene.ray_test(si.spawn_ray(lw), ok), 0.0, val)
         dr.eval(val)
         out[p0:p1] = np.stack([np.array(val[c], np.float32) for c in range(3)], -1).reshape(m, T, 3)
