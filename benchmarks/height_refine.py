@@ -36,7 +36,7 @@ def rerectify(session_dir, btf_in, out, height, refine_info, progress=False, ste
     opts = man["options"]
     noise_task, _ = _noise_record(sess, man["session"]["image_size"][0], opts, lambda m: None)
     cal = man["calibration"]
-    base = {"rig": man["session"]["rig"]["path"], "physical": man["session"]["physical"]["path"], "noise": noise_task,
+    base = {"rig": str(sess.rig.source), "physical": str(sess.physical.source), "noise": noise_task,
             "K": cal["intrinsics"]["K"], "dist": cal["intrinsics"]["dist"], "options": opts}
     recs = []
     for u in tqdm(sess.configurations, desc="rectify", disable=not progress, leave=False):

@@ -81,7 +81,8 @@ class HeightResult:
 # helpers
 
 
-def _grey(img) -> np.ndarray:
+def grey_image(img) -> np.ndarray:
+    """(H, W) float32 of an (H, W) or (H, W, 3) image (the channels' mean)."""
     a = np.asarray(img, np.float32)
     if a.ndim == 3:
         a = a.mean(axis=2, dtype=np.float32)
@@ -426,7 +427,7 @@ def roy_1999(images, cameras, grid: TexelGrid, *, z_range_m, n_levels, smoothnes
     if len(views) < 2:
         raise RigTwinError(f"heightfield: {len(views)} view(s) between min_elevation_rad={min_elevation_rad:.3f} and "
                            f"max_elevation_rad={max_elevation_rad:.3f}; stereo needs at least 2")
-    imgs = [_grey(images[i]) for i in views]
+    imgs = [grey_image(images[i]) for i in views]
     cams = [tuple(np.asarray(a, float) for a in cameras[i]) for i in views]
     if pairs not in ("neighbours", "all"):
         raise RigTwinError(f"heightfield: pairs must be 'neighbours' or 'all', got {pairs!r}")

@@ -445,15 +445,72 @@ def _refine_height(ex, run: _Run, recs, tasks, height_path, height_info):
     return recs
 
 
+def modeling_images(views, cam: Camera, grid, rig, demosaic_method: str) -> tuple:
+    """The stereo's inputs from the modeling views whose frame was found (``modeling_view_task``
+    records): (grey images binned to about a texel per pixel, cameras (K, dist, rvec, tvec) at
+    that binning, the binning factor). Memory: 70 full-resolution views would be 14 GB."""
+    from pipeline.raw import demosaic, read_raw
+
+    K, dist = np.asarray(cam.K, float), np.asarray(cam.dist, float)
+    fbin = 2 ** int(max(0, math.floor(math.log2(grid.spacing * K[0, 0] / rig.arms["camera"].distance))))
+    Kb = K.copy()
+    Kb[:2, :2] /= fbin
+    Kb[:2, 2] = (K[:2, 2] + 0.5) / fbin - 0.5
+    images, cams = [], []
+    for v in views:
+        r = read_raw(v["path"])
+        img = demosaic(r.cfa, r.pattern, demosaic_method).mean(-1)
+        if fbin > 1:
+            H, W = (img.shape[0] // fbin) * fbin, (img.shape[1] // fbin) * fbin
+            img = img[:H, :W].reshape(H // fbin, fbin, W // fbin, fbin).mean(axis=(1, 3))
+        images.append(img.astype(np.float32))
+        cams.append((Kb, dist, np.asarray(v["pose"]["rvec"]), np.asarray(v["pose"]["tvec"])))
+    return images, cams, fbin
+
+
+def stereo_heights(images, cams, cam: Camera, grid, rig, phys, opts: ProcessOptions, log=lambda m: None) -> tuple:
+    """Stage 4's heights on the full texel grid from ``modeling_images``' output, one graph per
+    sample window: (height (ny, nx) in texel spacings, per-sample records, the stereo grid's
+    decimation, the method's name)."""
+    from pipeline.grid import holder_grid
+    from pipeline.heightfield import range_edge_check, reconstruct_height
+    from pipeline.mvs_refine import refine_photoconsistency
+
+    z0, z1 = (z * 1e-3 for z in opts.height_z_range_mm)
+    hopts = {} if opts.height_max_views is None else {"max_views": opts.height_max_views}
+    # the stereo grid: texels no finer than the images' pixels (at 1/16 a pixel covers 3 texels)
+    px_per_texel = grid.spacing * np.asarray(cam.K)[0, 0] / rig.arms["camera"].distance
+    dec = 2 ** int(max(0, math.floor(math.log2(1 / px_per_texel)))) if px_per_texel < 1 else 1
+    sgrid = holder_grid(rig, phys, decimate=dec) if dec > 1 else grid
+    hs = np.zeros(sgrid.shape, np.float32)
+    per_sample, method = [], None
+    windows = range(len(sgrid.windows)) if sgrid.windows else [None]
+    for w in windows:  # one graph per sample: a 256^2 x 17 graph takes ~0.25 GB, the whole grid 4x that
+        res = reconstruct_height(images, cams, sgrid, z_range_m=(z0, z1), n_levels=opts.height_levels,
+                                 smoothness=opts.height_smoothness, window=w, **hopts)
+        method = res.method
+        mvs = None
+        if opts.height_mvs_refine and (res.selection is None or res.selection["relief_kept"]):
+            used = res.views_used
+            hw, mvs = refine_photoconsistency([images[i] for i in used], [cams[i] for i in used], sgrid, res.window,
+                                              res.height, iterations=opts.height_mvs_iterations)
+            res.height[...] = hw
+        hs[res.window] = res.height
+        edge, warn = range_edge_check(res.height, sgrid.spacing, (z0, z1), f"sample window {w}")
+        if warn:
+            log(f"warning: {warn}")
+        per_sample.append({"window": w, "views_used": len(res.views_used), "timings_s": res.timings_s,
+                           "selection": res.selection, "mvs_refine": mvs, "at_range_edge_fraction": edge,
+                           "warning": warn})
+    h = hs if dec == 1 else upsample_height(hs, dec, grid.shape)
+    return h, per_sample, dec, method
+
+
 def _heightfield(ex, run: _Run, cam: Camera, mviews) -> tuple:
     """Stages 3 (frame and pose of the modeling views) and 4 (the heightfield): (height.exr, record)."""
     from pipeline.btf_io import write_exr
-    from pipeline.grid import holder_grid
-    from pipeline.heightfield import range_edge_check, reconstruct_height
-    from pipeline.raw import demosaic, read_raw
 
-    sess, opts, grid, (K, dist) = run.sess, run.opts, run.grid, cam
-    rig, phys = sess.rig, sess.physical
+    sess, opts, grid = run.sess, run.opts, run.grid
     t0 = time.perf_counter()
     views = ex.map(modeling_view_task, [dict(run.base, path=u.files()[0], joints=u.joints) for u in mviews],
                    "modeling views")
@@ -463,49 +520,19 @@ def _heightfield(ex, run: _Run, cam: Camera, mviews) -> tuple:
     if len(ok) < 2:
         raise ProcessError(f"{sess.dir / 'calib' / 'modeling'}: frame found in {len(ok)} of {len(views)} modeling views; "
                            f"the heightfield needs 2 or more")
-    # images binned to about a texel per pixel (memory: 70 full-resolution views would be 14 GB)
-    cam_distance = rig.arms["camera"].distance
-    fbin = 2 ** int(max(0, math.floor(math.log2(grid.spacing * K[0, 0] / cam_distance))))
-    Kb = K.copy()
-    Kb[:2, :2] /= fbin
-    Kb[:2, 2] = (K[:2, 2] + 0.5) / fbin - 0.5
-    images, cams = [], []
-    for v in ok:
-        r = read_raw(v["path"])
-        img = demosaic(r.cfa, r.pattern, opts.demosaic).mean(-1)
-        if fbin > 1:
-            H, W = (img.shape[0] // fbin) * fbin, (img.shape[1] // fbin) * fbin
-            img = img[:H, :W].reshape(H // fbin, fbin, W // fbin, fbin).mean(axis=(1, 3))
-        images.append(img.astype(np.float32))
-        cams.append((Kb, dist, np.asarray(v["pose"]["rvec"]), np.asarray(v["pose"]["tvec"])))
-    z0, z1 = (z * 1e-3 for z in opts.height_z_range_mm)
-    hopts = {} if opts.height_max_views is None else {"max_views": opts.height_max_views}
-    # the stereo grid: texels no finer than the images' pixels (at 1/16 a pixel covers 3 texels)
-    px_per_texel = grid.spacing * K[0, 0] / cam_distance
-    dec = 2 ** int(max(0, math.floor(math.log2(1 / px_per_texel)))) if px_per_texel < 1 else 1
-    sgrid = holder_grid(rig, phys, decimate=dec) if dec > 1 else grid
-    hs = np.zeros(sgrid.shape, np.float32)
-    per_sample = []
-    windows = range(len(sgrid.windows)) if sgrid.windows else [None]
-    for w in windows:  # one graph per sample: a 256^2 x 17 graph takes ~0.25 GB, the whole grid 4x that
-        res = reconstruct_height(images, cams, sgrid, z_range_m=(z0, z1), n_levels=opts.height_levels,
-                                 smoothness=opts.height_smoothness, window=w, **hopts)
-        hs[res.window] = res.height
-        edge, warn = range_edge_check(res.height, sgrid.spacing, (z0, z1), f"sample window {w}")
-        if warn:
-            run.log(f"warning: {warn}")
-        per_sample.append({"window": w, "views_used": len(res.views_used), "timings_s": res.timings_s,
-                           "selection": res.selection, "at_range_edge_fraction": edge, "warning": warn})
+    images, cams, fbin = modeling_images(ok, cam, grid, sess.rig, opts.demosaic)
+    h, per_sample, dec, method = stereo_heights(images, cams, cam, grid, sess.rig, sess.physical, opts, run.log)
     del images
-    h = hs if dec == 1 else upsample_height(hs, dec, grid.shape)
+    if opts.height_mvs_refine:
+        method = f"{method} + {opts.height_mvs_refine}"
     height_path = run.out / "height.exr"
     write_exr(height_path, h)
-    height_info = {"method": res.method, "per_sample": per_sample, "modeling_views": len(views), "binning": fbin,
+    height_info = {"method": method, "per_sample": per_sample, "modeling_views": len(views), "binning": fbin,
                    "grid_decimation": dec,
                    "frame_failures": [{"path": Path(v["path"]).name, "reason": v["frame"]["reason"]}
                                       for v in views if v["pose"] is None]}
     run.timings["heightfield"] = time.perf_counter() - t0
-    run.stages["heightfield"] = f"pipeline.heightfield.reconstruct_height ({res.method})"
+    run.stages["heightfield"] = f"pipeline.heightfield.reconstruct_height ({method})"
     return height_path, height_info
 
 

@@ -13,6 +13,7 @@ from twin.errors import RigTwinError
 
 NOISE_SOURCES = ("session", "datasheet")
 HEIGHT_REFINE_METHODS = ("photometric",)
+HEIGHT_MVS_REFINE_METHODS = ("pons_2007",)
 
 
 class OptionError(RigTwinError):
@@ -46,6 +47,12 @@ class ProcessOptions:
     """smoothness weight of the stereo heights (>= 0), or one per level"""
     height_max_views: int | None = None
     """modeling views used (None: all)"""
+    height_mvs_refine: str | None = None
+    """None: off; 'pons_2007': the stereo heights of the samples whose relief is kept moved down the
+    gradient of a multi-view matching score through the heightfield itself
+    (pipeline.mvs_refine.refine_photoconsistency)"""
+    height_mvs_iterations: int = 100
+    """gradient steps of the multi-view refinement (>= 1)"""
     height_refine: str | None = "photometric"
     """None: off; 'photometric': the textures' shading refines the stereo heights and the textures are
     rectified again (pipeline.photometric.refine_btf_height)"""
@@ -94,6 +101,9 @@ class ProcessOptions:
             _fail("height_smoothness", f"expected a weight >= 0 or one per level, got {s!r}")
         if self.height_max_views is not None:
             _integer("height_max_views", self.height_max_views, 2)
+        if self.height_mvs_refine is not None:
+            _one_of("height_mvs_refine", self.height_mvs_refine, HEIGHT_MVS_REFINE_METHODS)
+        _integer("height_mvs_iterations", self.height_mvs_iterations, 1)
         if self.height_refine is not None:
             _one_of("height_refine", self.height_refine, HEIGHT_REFINE_METHODS)
         if not (_real(self.height_refine_lambda) and self.height_refine_lambda > 0):

@@ -13,6 +13,7 @@ from pipeline.grid import TexelGrid
 from pipeline.heightfield import (HEIGHT_METHODS, _normalised_patches, _project_remap,
                                   _split_half_selection, _view_pairs, cost_volume, min_cut_labels,
                                   pair_cost_volume, reconstruct_height)
+from pipeline.mvs_refine import refine_photoconsistency
 from twin.errors import RigTwinError
 
 SPACING = 1e-4        # texel spacing of the test grid (0.1 mm)
@@ -266,3 +267,52 @@ def test_selection_falls_back_to_the_plane(rng):
     assert np.all(r.height == 0.0)
     with pytest.raises(RigTwinError, match="selection must be"):
         reconstruct_height(images, cameras, grid, selection="nope", **kw)
+
+
+def _wales(x, y):
+    return 1.0e-4 * np.sin(2 * np.pi * x / 8e-4)  # ridges along y: period 8 texels, amplitude 1 texel
+
+
+def test_photoconsistency_refinement_recovers_what_the_patches_flatten(rng):
+    """Roy's 3x3 patches flatten a relief a few texels wide (the corduroy's wales); the
+    refinement reprojects every texel at its own height. Measured on this case: Roy 0.289 texel RMS,
+    refined 0.238 (ratio 0.82; generators seeded 0 and 1: 0.84, 0.85), the relief's gain 0.65 ->
+    0.80; the bound 0.9 leaves the seeds' spread its margin."""
+    grid = _grid()
+    images, cameras = _views(rng, _wales)
+    x, y = grid.xy()
+    truth = _wales(x, y) / SPACING
+    r = reconstruct_height(images, cameras, grid, z_range_m=(-0.3e-3, 0.3e-3), n_levels=3, smoothness=0.05,
+                           selection=None)
+    h, info = refine_photoconsistency(images, cameras, grid, r.window, r.height, threads=1)
+    inner = (slice(6, -6), slice(6, -6))  # the outer ring's patches are clamped at the grid edge
+    e0 = np.sqrt(np.mean((r.height - truth)[inner] ** 2))
+    e1 = np.sqrt(np.mean((h - truth)[inner] ** 2))
+    assert e1 < 0.9 * e0, (e0, e1)
+    assert info["method"] == "pons_2007" and info["views"] == 5 and info["score_after"] < info["score_before"]
+    assert h.shape == r.height.shape and np.isfinite(h).all()
+
+
+def test_photoconsistency_projection_is_opencvs(rng):
+    """The refinement's torch projection against cv2.projectPoints, with every coefficient of
+    (k1, k2, p1, p2, k3) set (float64 both: agreement to 1e-9 px); 8 coefficients raise."""
+    import torch
+
+    from pipeline.mvs_refine import _torch_project
+
+    K = np.array([[6000.0, 0, 1090], [0, 6010.0, 720], [0, 0, 1]])
+    dist = np.array([1.1, -36.4, 2e-4, -1.5e-4, 409.0])
+    rvec, tvec = _look_at(np.array([0.3, -0.2, 0.8]))
+    P = rng.uniform(-0.03, 0.03, (50, 3))
+    want, _ = cv2.projectPoints(P.reshape(-1, 1, 3), rvec, tvec, K, dist)
+    R, _ = cv2.Rodrigues(rvec)
+    got = _torch_project(torch.as_tensor(P), R, tvec, K, dist).numpy()
+    np.testing.assert_allclose(got, want.reshape(-1, 2), atol=1e-9)
+    with pytest.raises(RigTwinError, match="distortion"):
+        _torch_project(torch.as_tensor(P), R, tvec, K, np.r_[dist, 0.1, 0, 0])
+
+
+def test_photoconsistency_checks_its_window():
+    grid = _grid()
+    with pytest.raises(RigTwinError, match="does not match the window"):
+        refine_photoconsistency([], [], grid, (slice(0, 10), slice(0, 10)), np.zeros((5, 5)))
