@@ -13,10 +13,11 @@ copy of the BTF (manifest and height.exr; the textures linked, not rectified aga
 and ``reliable_min_elevation_deg``. The copy's reflectance is not reported: its textures were
 rectified with the BTF's own heights. With ``--rectify`` every configuration is rectified again
 with the row's heights (the process stage's own task, ``height_refine.rerectify``), and the row
-has the reflectance error too (overall and per band).
+has the reflectance error too (overall and per band). ``--true-heights`` adds a row rectified
+with the truth's heights: the reflectance error that the geometry does not explain.
 
 Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/geometry_trade.py --btf B [--views-session S]
-     --views 24 70 [--rectify] [--option KEY=JSON] [--json OUT.json]
+     --views 24 70 [--rectify] [--true-heights] [--option KEY=JSON] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -32,14 +33,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
-def modeling_views(session_dir, man: dict, progress: bool):
+def modeling_views(session_dir, man: dict, progress: bool, rig=None, physical=None):
     """(frame-and-pose records of the session's modeling views, how many there were)."""
     from tqdm import tqdm
 
     from pipeline.process import modeling_view_task
     from pipeline.session import read_session_input
 
-    sess = read_session_input(session_dir, log=lambda m: None)
+    sess = read_session_input(session_dir, rig=rig, physical=physical, log=lambda m: None)
     cal = man["calibration"]["intrinsics"]
     # the session's own rig and physical description: the BTF's record may name a folder gone since
     base = {"rig": str(sess.rig.source), "physical": str(sess.physical.source), "K": cal["K"], "dist": cal["dist"],
@@ -97,6 +98,38 @@ def row(btf, images, cams, n_views, man, sess, work, rectify=False, options=None
             "reliable_min_elevation_deg": ev["reliable_min_elevation_deg"]}
 
 
+def truth_row(btf, man, work) -> dict:
+    """Every configuration rectified with the true heights (the session's truth): what the
+    reflectance error is when the geometry is exact but for the poses."""
+    import numpy as np
+
+    from height_refine import rerectify
+    from pipeline.evaluate import evaluate
+    from pipeline.grid import TexelGrid
+
+    grid = TexelGrid.from_dict(man["grid"])
+    truth = Path(man["session"]["dir"]) / "truth"
+    h = np.zeros(grid.shape, np.float32)
+    for i in range(len(grid.windows)):
+        rs, cs = grid.sample_window(i)
+        h[rs, cs] = np.load(truth / f"height_s{i}.npy")
+    out = Path(work) / "true_heights"
+    rerectify(man["session"]["dir"], btf, out, h, None)
+    ev = evaluate(man["session"]["dir"], out, progress=False)
+    return {"views": "true heights", "height_rms_texel": ev["height_rms_texel"],
+            "registration_rms_texel": ev["registration_rms_texel"],
+            "registration_by_elevation": [(b["elevation_deg"], b["registration_rms_texel"])
+                                          for b in ev["registration_by_elevation"]],
+            "reflectance_rel_rms": ev["reflectance_rel_rms"],
+            "reflectance_by_elevation": [(b["elevation_deg"], b["reflectance_rel_rms"]) for b in ev["reflectance_by_elevation"]],
+            "reflectance_per_sample": {x["name"]: x["reflectance_rel_rms"] for x in ev["samples"]},
+            "reflectance_per_configuration": [
+                {"id": c["id"], "view_elevation_deg": c["view_elevation_deg"], "light_elevation_deg": c["light_elevation_deg"],
+                 "per_sample": [None if p is None or p[1] <= 0 else (p[0] / p[1]) ** 0.5
+                                for p in c.get("reflectance_sq_per_sample") or []]}
+                for c in ev["per_configuration"]]}
+
+
 def main(argv=None):
     from pipeline.btf_io import read_manifest
     from pipeline.process import Camera, modeling_images
@@ -106,10 +139,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--btf", required=True, help="processed BTF of a twin session (read only)")
     ap.add_argument("--views-session", help="session whose modeling views are used (default: the BTF's)")
-    ap.add_argument("--views", type=int, nargs="+", required=True, help="numbers of modeling views, one row each")
+    ap.add_argument("--views", type=int, nargs="*", default=[], help="numbers of modeling views, one row each")
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--rectify", action="store_true", help="rectify every configuration again with each row's "
                                                              "heights and report the reflectance error")
+    ap.add_argument("--rig", help="rig YAML in place of the session's record (checked by its sha256)")
+    ap.add_argument("--physical", help="physical description YAML in place of the session's record")
+    ap.add_argument("--true-heights", action="store_true", help="one more row: every configuration rectified "
+                                                                  "with the truth's heights (the geometry's floor)")
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
                     help="a processing option for every row, e.g. height_mvs_refine='\"pons_2007\"'")
@@ -119,16 +156,18 @@ def main(argv=None):
         k, _, v = o.partition("=")
         options[k] = json.loads(v)
     man = read_manifest(a.btf)
-    vrecs, n_all, sess = modeling_views(a.views_session or man["session"]["dir"], man, not a.no_progress)
-    cal = man["calibration"]["intrinsics"]
-    cam = Camera(np.asarray(cal["K"], float), np.asarray(cal["dist"], float))
-    from pipeline.grid import TexelGrid
-
-    images, cams, _fbin = modeling_images(vrecs, cam, TexelGrid.from_dict(man["grid"]), sess.rig,
-                                          man["options"]["demosaic"])
-    print(f"{len(vrecs)} of {n_all} modeling views with a pose; BTF's session: {man['session'].get('dir')}; "
-          f"options {options}")
     rows = []
+    if a.views:
+        vrecs, n_all, sess = modeling_views(a.views_session or man["session"]["dir"], man, not a.no_progress,
+                                            a.rig, a.physical)
+        cal = man["calibration"]["intrinsics"]
+        cam = Camera(np.asarray(cal["K"], float), np.asarray(cal["dist"], float))
+        from pipeline.grid import TexelGrid
+
+        images, cams, _fbin = modeling_images(vrecs, cam, TexelGrid.from_dict(man["grid"]), sess.rig,
+                                              man["options"]["demosaic"])
+        print(f"{len(vrecs)} of {n_all} modeling views with a pose; BTF's session: {man['session'].get('dir')}; "
+              f"options {options}")
     with tempfile.TemporaryDirectory(prefix="geometry_trade_") as work:
         for n in a.views:
             r = row(a.btf, images, cams, n, man, sess, work, a.rectify, options)
@@ -139,6 +178,15 @@ def main(argv=None):
                   f"{r['relief_kept']})  registration {r['registration_rms_texel']:.3f}  bands {bands}  "
                   f"reliable from {r['reliable_min_elevation_deg']}"
                   + (f"  reflectance {r['reflectance_rel_rms']:.4f}" if "reflectance_rel_rms" in r else ""), flush=True)
+    if a.true_heights:
+        with tempfile.TemporaryDirectory(prefix="geometry_trade_") as work:
+            r = truth_row(a.btf, man, work)
+        rows.append(r)
+        print(f"true heights: registration {r['registration_rms_texel']:.3f}  reflectance {r['reflectance_rel_rms']:.4f} "
+              f"bands " + " ".join(f"{lo:g}-{hi:g}:{v:.3f}" for (lo, hi), v in r["reflectance_by_elevation"]))
+        for c in r["reflectance_per_configuration"]:
+            print(f"  configuration {c['id']:5d}  view {c['view_elevation_deg']:4.0f}  light {c['light_elevation_deg']:4.0f} deg  "
+                  "reflectance per sample " + " ".join("-" if v is None else f"{v:.3f}" for v in c["per_sample"]))
     if a.json:
         Path(a.json).write_text(json.dumps({"btf": str(a.btf), "views_session": a.views_session, "options": options,
                                             "rows": rows},

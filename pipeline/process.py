@@ -34,6 +34,10 @@ from pipeline.taskgraph import TaskExecutor, limit_threads
 from twin.errors import RigTwinError
 
 VERSION = "0.1.0"
+# the multi-view refinement (pipeline.mvs_refine) needs the grooves resolved: measured on the default
+# scene's corduroy (docs/experiments/grazing_geometry.md), 1.31 px per texel (1/4 scale and, after
+# binning, full scale) 0.537 -> 0.469 texel RMS for 1.3x the stereo's CPU, 0.65 px (1/8) 0.674 -> 0.671
+MVS_MIN_PX_PER_TEXEL = 1.0
 TARGET_MAX_TILT_DEG = 60.0  # the planned handheld views tilt up to 50 deg (twin.planner.calibration_plan), plus the hand
 
 
@@ -482,19 +486,26 @@ def stereo_heights(images, cams, cam: Camera, grid, rig, phys, opts: ProcessOpti
     px_per_texel = grid.spacing * np.asarray(cam.K)[0, 0] / rig.arms["camera"].distance
     dec = 2 ** int(max(0, math.floor(math.log2(1 / px_per_texel)))) if px_per_texel < 1 else 1
     sgrid = holder_grid(rig, phys, decimate=dec) if dec > 1 else grid
+    stereo_px = sgrid.spacing * np.asarray(cams[0][0])[0, 0] / rig.arms["camera"].distance  # of the binned images
     hs = np.zeros(sgrid.shape, np.float32)
-    per_sample, method = [], None
+    per_sample, method, refined = [], None, False
     windows = range(len(sgrid.windows)) if sgrid.windows else [None]
     for w in windows:  # one graph per sample: a 256^2 x 17 graph takes ~0.25 GB, the whole grid 4x that
         res = reconstruct_height(images, cams, sgrid, z_range_m=(z0, z1), n_levels=opts.height_levels,
                                  smoothness=opts.height_smoothness, window=w, **hopts)
         method = res.method
         mvs = None
-        if opts.height_mvs_refine and (res.selection is None or res.selection["relief_kept"]):
+        if opts.height_mvs_refine and not (res.selection is None or res.selection["relief_kept"]):
+            mvs = {"method": opts.height_mvs_refine, "skipped": "the stereo gave this sample the plane"}
+        elif opts.height_mvs_refine and stereo_px < MVS_MIN_PX_PER_TEXEL:
+            mvs = {"method": opts.height_mvs_refine, "skipped": f"{stereo_px:.2f} px per texel in the stereo's images, "
+                                                                 f"under {MVS_MIN_PX_PER_TEXEL}"}
+        elif opts.height_mvs_refine:
             used = res.views_used
             hw, mvs = refine_photoconsistency([images[i] for i in used], [cams[i] for i in used], sgrid, res.window,
                                               res.height, iterations=opts.height_mvs_iterations)
             res.height[...] = hw
+            refined = True
         hs[res.window] = res.height
         edge, warn = range_edge_check(res.height, sgrid.spacing, (z0, z1), f"sample window {w}")
         if warn:
@@ -503,7 +514,7 @@ def stereo_heights(images, cams, cam: Camera, grid, rig, phys, opts: ProcessOpti
                            "selection": res.selection, "mvs_refine": mvs, "at_range_edge_fraction": edge,
                            "warning": warn})
     h = hs if dec == 1 else upsample_height(hs, dec, grid.shape)
-    return h, per_sample, dec, method
+    return h, per_sample, dec, f"{method} + {opts.height_mvs_refine}" if refined else method
 
 
 def _heightfield(ex, run: _Run, cam: Camera, mviews) -> tuple:
@@ -523,8 +534,6 @@ def _heightfield(ex, run: _Run, cam: Camera, mviews) -> tuple:
     images, cams, fbin = modeling_images(ok, cam, grid, sess.rig, opts.demosaic)
     h, per_sample, dec, method = stereo_heights(images, cams, cam, grid, sess.rig, sess.physical, opts, run.log)
     del images
-    if opts.height_mvs_refine:
-        method = f"{method} + {opts.height_mvs_refine}"
     height_path = run.out / "height.exr"
     write_exr(height_path, h)
     height_info = {"method": method, "per_sample": per_sample, "modeling_views": len(views), "binning": fbin,

@@ -56,6 +56,12 @@ def test_btf_dir_layout(processed):
     h = read_exr(btf / "height.exr")
     assert h.shape == (512, 512) and np.isfinite(h).all()
     assert set(m["timings_s"]) >= {"intrinsics", "radiometry", "heightfield", "textures"}
+    # the multi-view refinement (on by default) needs a pixel per texel: at 1/16 the stereo's
+    # images have 0.65 on its decimated grid, so each sample says why it was not refined
+    for rec in m["heightfield"]["per_sample"]:
+        mvs = rec["mvs_refine"]
+        assert mvs["method"] == "pons_2007" and ("px per texel" in mvs["skipped"] or "plane" in mvs["skipped"])
+    assert "pons_2007" not in m["heightfield"]["method"]
 
 
 def test_figures_at_one_sixteenth(processed):

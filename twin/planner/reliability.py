@@ -29,11 +29,13 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # relief RMS over the four samples, and the registration against height_err / tan(elevation)
 # (1/8 scale, 9 views, and 1/4 scale, 13 views, 81-5 deg: the glossy and the flat samples, relief
 # 0.09-0.24 texel RMS, get the plane, so their error is their relief, 1.00; the corduroy, 0.75
-# texel, keeps its relief with 0.91 (1/8) and 0.72 (1/4) of it as error: 0.82 between them; the
+# texel, keeps its relief with 0.63 of it as error at 1/4 (stereo and the multi-view refinement at
+# 1.31 px per texel, what the real camera's images give the stereo after binning); a twin render at
+# 1/8 (0.65 px per texel, no refinement) keeps 0.90 and registers worse than this predicts; the
 # registration fit through the origin on views below 60 deg gives a gain of 0.94 and 0.92,
 # rounded up to 1: the views just past the bound sit 3-6 % over the through-the-origin line)
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
-HEIGHT_ERROR_FRACTION = 0.82     # of a kept relief
+HEIGHT_ERROR_FRACTION = 0.63     # of a kept relief
 HEIGHT_ERROR_FLOOR_TEXEL = 0.05
 REGISTRATION_GAIN = 1.0
 POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intrinsics): 0.04-0.09 texel
