@@ -17,7 +17,7 @@ has the reflectance error too (overall and per band). ``--true-heights`` adds a 
 with the truth's heights: the reflectance error that the geometry does not explain.
 
 Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/geometry_trade.py --btf B [--views-session S]
-     --views 24 70 [--rectify] [--true-heights] [--option KEY=JSON] [--json OUT.json]
+     --views 24 70 [--rectify] [--true-heights] [--option KEY=JSON] [--out DIR] [--json OUT.json]
 """
 from __future__ import annotations
 
@@ -130,6 +130,16 @@ def truth_row(btf, man, work) -> dict:
                 for c in ev["per_configuration"]]}
 
 
+def _workdir(out):
+    """Where the rows' BTF copies go: OUT (kept) or a temporary folder."""
+    from contextlib import nullcontext
+
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        return nullcontext(out)
+    return tempfile.TemporaryDirectory(prefix="geometry_trade_")
+
+
 def main(argv=None):
     from pipeline.btf_io import read_manifest
     from pipeline.process import Camera, modeling_images
@@ -141,6 +151,8 @@ def main(argv=None):
     ap.add_argument("--views-session", help="session whose modeling views are used (default: the BTF's)")
     ap.add_argument("--views", type=int, nargs="*", default=[], help="numbers of modeling views, one row each")
     ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--out", help="keep each row's BTF copy under OUT (views_N/, true_heights/); default: a "
+                                  "temporary folder")
     ap.add_argument("--rectify", action="store_true", help="rectify every configuration again with each row's "
                                                              "heights and report the reflectance error")
     ap.add_argument("--rig", help="rig YAML in place of the session's record (checked by its sha256)")
@@ -168,7 +180,7 @@ def main(argv=None):
                                               man["options"]["demosaic"])
         print(f"{len(vrecs)} of {n_all} modeling views with a pose; BTF's session: {man['session'].get('dir')}; "
               f"options {options}")
-    with tempfile.TemporaryDirectory(prefix="geometry_trade_") as work:
+    with _workdir(a.out) as work:
         for n in a.views:
             r = row(a.btf, images, cams, n, man, sess, work, a.rectify, options)
             rows.append(r)
@@ -179,7 +191,7 @@ def main(argv=None):
                   f"reliable from {r['reliable_min_elevation_deg']}"
                   + (f"  reflectance {r['reflectance_rel_rms']:.4f}" if "reflectance_rel_rms" in r else ""), flush=True)
     if a.true_heights:
-        with tempfile.TemporaryDirectory(prefix="geometry_trade_") as work:
+        with _workdir(a.out) as work:
             r = truth_row(a.btf, man, work)
         rows.append(r)
         print(f"true heights: registration {r['registration_rms_texel']:.3f}  reflectance {r['reflectance_rel_rms']:.4f} "

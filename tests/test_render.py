@@ -445,3 +445,18 @@ def test_region_holds_every_extracted_texel(scene, rig, el_deg):
         P = texel_centres(rig, s)[3:6, 3:6].reshape(-1, 3)
         uv = np.round(project(cam, C, Rm, P)).astype(int)
         assert not mask[uv[:, 1], uv[:, 0]].any()
+
+
+def test_shadowed_truth_darkens_a_relief_under_a_grazing_light(scene, rig, variant):
+    """``shadowed``: the corduroy under a light 12 deg above the holder (a configuration of the
+    README's 1/4 benchmark) loses 13 % of its mean to cast shadows (measured 0.867; leather 0.945,
+    the flat cotton 0.999), never gains; a flat sample has nothing to cast a shadow."""
+    if variant.endswith("spectral"):
+        pytest.skip("RGB variants only")
+    q = np.array([0.5252248744356955, 2.383551888163557, 3.7130254158178895, 2.927459970515725])
+    open_ = R.true_reflectance(scene, rig, q, sample=1, variant=variant)
+    shut = R.true_reflectance(scene, rig, q, sample=1, variant=variant, shadowed=True)
+    assert np.all(shut <= open_ + 1e-7) and 0.80 < shut.mean() / open_.mean() < 0.92
+    flat = lambertian_scene(0.5)
+    assert np.array_equal(R.true_reflectance(flat, rig, q, sample=1, variant=variant),
+                          R.true_reflectance(flat, rig, q, sample=1, variant=variant, shadowed=True))

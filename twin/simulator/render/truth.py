@@ -82,7 +82,7 @@ def texel_sample_points(x, y, spacing: float, k: int):
 
 
 def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None = None,
-                     supersample: int = 1) -> np.ndarray:
+                     supersample: int = 1, *, shadowed: bool = False) -> np.ndarray:
     """(k, k, 3) true reflectance of every extracted texel (``twin.simulator.scene.extract_window``; the whole
     n x n grid without an extract) of ``scene.samples[sample]`` at configuration q:
     f(w_view, w_light) cos(theta_light) of the same BSDF object Mitsuba renders, evaluated at the
@@ -92,7 +92,9 @@ def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None 
     interpolates normals and maps between texel centres, and a glossy lobe's mean over the
     texel differs from its value at the centre (shantung: by 5-10 % in the specular-dominated
     blue channel). Local reflection only: heightfield shadowing, masking and interreflection
-    are not included (they are in the renders). RGB variants; thesis units: radiance /
+    are not included (they are in the renders); ``shadowed`` zeroes each ray's point whose
+    light is hidden (a shadow ray to the LED through the holder and the samples), so a texel's
+    mean counts its cast shadows to the ray's resolution. RGB variants; thesis units: radiance /
     irradiance on a surface facing the light."""
     v = choose_variant(variant, False)  # first: it points Dr.Jit at a safe libLLVM before drjit loads
     if "spectral" in v:
@@ -116,9 +118,11 @@ def true_reflectance(scene: Scene, rig, q, sample: int = 0, variant: str | None 
     o = mi.Point3f(mi.Float(X + 1e-7), mi.Float(Y + 1e-7), mi.Float(np.full(X.size, 0.05)))
     si = b.scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(0, 0, -1)))
     si.wi = si.to_local(dr.normalize(mi.Point3f(*map(float, Cc)) - si.p))
-    wo = si.to_local(dr.normalize(mi.Point3f(*map(float, Cl)) - si.p))
+    lw = dr.normalize(mi.Point3f(*map(float, Cl)) - si.p)  # world frame: the shadow ray's too
     ok = si.is_valid() & (si.shape == b.meshes[s.name])
-    val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, wo, ok)
+    val = b.bsdfs[s.name].eval(mi.BSDFContext(), si, si.to_local(lw), ok)
+    if shadowed:
+        val = dr.select(b.scene.ray_test(si.spawn_ray(lw), ok), 0.0, val)
     f = np.stack([np.array(val[c], np.float64) for c in range(3)], -1).reshape(k * k, x.size, 3).mean(0)
     return f.astype(np.float32).reshape(*x.shape, 3)
 
