@@ -291,6 +291,8 @@ def test_photoconsistency_refinement_recovers_what_the_patches_flatten(rng):
     assert e1 < 0.9 * e0, (e0, e1)
     assert info["method"] == "pons_2007" and info["views"] == 5 and info["score_after"] < info["score_before"]
     assert h.shape == r.height.shape and np.isfinite(h).all()
+    # the same inputs give the same heights, on any number of threads (process's byte-identical runs)
+    assert np.array_equal(h, refine_photoconsistency(images, cameras, grid, r.window, r.height, threads=2)[0])
 
 
 def test_photoconsistency_projection_is_opencvs(rng):
