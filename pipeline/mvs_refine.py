@@ -91,17 +91,22 @@ def refine_photoconsistency(images, cameras, grid: TexelGrid, window, height, *,
         k = 2 * int(norm_radius) + 1
 
         def normalised(img, R, t, K, dist, h):
+            """The view's normalised values at the texels, and where they come from inside its image."""
             uv = _torch_project(torch.stack([X, Y, h * d], -1), R, t, K, dist)
             H, W = img.shape[-2:]
             g = torch.stack([uv[..., 0] / (W - 1) * 2 - 1, uv[..., 1] / (H - 1) * 2 - 1], -1)[None].float()
             r = F.grid_sample(img, g, mode="bilinear", padding_mode="border", align_corners=True).double()
             mu = F.avg_pool2d(r, k, 1, norm_radius, count_include_pad=False)
             var = (F.avg_pool2d(r * r, k, 1, norm_radius, count_include_pad=False) - mu * mu).clamp_min(0)
-            return ((r - mu) / torch.sqrt(var + (contrast_floor * mu) ** 2 + 1e-12))[0, 0]
+            inside = ((uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)).double()
+            return ((r - mu) / torch.sqrt(var + (contrast_floor * mu) ** 2 + 1e-12))[0, 0], inside.detach()
 
         def score(h):
-            n = torch.stack([normalised(*v, h) for v in views])
-            return ((n - n.mean(0)) ** 2).mean()
+            """Variance across the views that see each texel inside their image (a view cut by its
+            image's edge does not vote there with clamped values), mean over the texels."""
+            n, w = (torch.stack(a) for a in zip(*(normalised(*v, h) for v in views)))
+            m = (w * n).sum(0) / w.sum(0).clamp_min(1.0)
+            return (w * (n - m) ** 2).sum() / w.sum().clamp_min(1.0)
 
         h = torch.tensor(h0, requires_grad=True)
         opt = torch.optim.Adam([h], lr=float(step_texel))

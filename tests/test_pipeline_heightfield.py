@@ -318,3 +318,23 @@ def test_photoconsistency_checks_its_window():
     grid = _grid()
     with pytest.raises(RigTwinError, match="does not match the window"):
         refine_photoconsistency([], [], grid, (slice(0, 10), slice(0, 10)), np.zeros((5, 5)))
+
+
+def test_photoconsistency_ignores_views_cut_by_their_image_edge(rng):
+    """Two of the five views cut so that part of the window projects outside their images: those
+    texels must not vote with the image's clamped edge. Measured: refined 0.272 texel RMS against
+    the stereo's 0.289 (all views whole: 0.238); letting the clamped values vote gave 0.486, worse
+    than the stereo it starts from."""
+    grid = _grid()
+    images, cameras = _views(rng, _wales)
+    x, y = grid.xy()
+    truth = _wales(x, y) / SPACING
+    r = reconstruct_height(images, cameras, grid, z_range_m=(-0.3e-3, 0.3e-3), n_levels=3, smoothness=0.05,
+                           selection=None)
+    cut = list(images)
+    cut[1], cut[2] = images[1][:, :100].copy(), images[2][:120].copy()  # 220 x 220 px each
+    h, _ = refine_photoconsistency(cut, cameras, grid, r.window, r.height, threads=1)
+    inner = (slice(6, -6), slice(6, -6))
+    e0 = np.sqrt(np.mean((r.height - truth)[inner] ** 2))
+    e1 = np.sqrt(np.mean((h - truth)[inner] ** 2))
+    assert e1 < e0, (e0, e1)
