@@ -273,17 +273,22 @@ def _wales(x, y):
     return 1.0e-4 * np.sin(2 * np.pi * x / 8e-4)  # ridges along y: period 8 texels, amplitude 1 texel
 
 
+def _wales_stereo(rng):
+    """The wales seen by the five views, their truth (texel units) and Roy's heights of them."""
+    grid = _grid()
+    images, cameras = _views(rng, _wales)
+    x, y = grid.xy()
+    r = reconstruct_height(images, cameras, grid, z_range_m=(-0.3e-3, 0.3e-3), n_levels=3, smoothness=0.05,
+                           selection=None)
+    return grid, images, cameras, _wales(x, y) / SPACING, r
+
+
 def test_photoconsistency_refinement_recovers_what_the_patches_flatten(rng):
     """Roy's 3x3 patches flatten a relief a few texels wide (the corduroy's wales); the
     refinement reprojects every texel at its own height. Measured on this case: Roy 0.289 texel RMS,
     refined 0.238 (ratio 0.82; generators seeded 0 and 1: 0.84, 0.85), the relief's gain 0.65 ->
     0.80; the bound 0.9 leaves the seeds' spread its margin."""
-    grid = _grid()
-    images, cameras = _views(rng, _wales)
-    x, y = grid.xy()
-    truth = _wales(x, y) / SPACING
-    r = reconstruct_height(images, cameras, grid, z_range_m=(-0.3e-3, 0.3e-3), n_levels=3, smoothness=0.05,
-                           selection=None)
+    grid, images, cameras, truth, r = _wales_stereo(rng)
     h, info = refine_photoconsistency(images, cameras, grid, r.window, r.height, threads=1)
     inner = (slice(6, -6), slice(6, -6))  # the outer ring's patches are clamped at the grid edge
     e0 = np.sqrt(np.mean((r.height - truth)[inner] ** 2))
@@ -325,12 +330,7 @@ def test_photoconsistency_ignores_views_cut_by_their_image_edge(rng):
     texels must not vote with the image's clamped edge. Measured: refined 0.272 texel RMS against
     the stereo's 0.289 (all views whole: 0.238); letting the clamped values vote gave 0.486, worse
     than the stereo it starts from."""
-    grid = _grid()
-    images, cameras = _views(rng, _wales)
-    x, y = grid.xy()
-    truth = _wales(x, y) / SPACING
-    r = reconstruct_height(images, cameras, grid, z_range_m=(-0.3e-3, 0.3e-3), n_levels=3, smoothness=0.05,
-                           selection=None)
+    grid, images, cameras, truth, r = _wales_stereo(rng)
     cut = list(images)
     cut[1], cut[2] = images[1][:, :100].copy(), images[2][:120].copy()  # 220 x 220 px each
     h, _ = refine_photoconsistency(cut, cameras, grid, r.window, r.height, threads=1)
