@@ -51,6 +51,11 @@ def modeling_views(session_dir, man: dict, progress: bool, rig=None, physical=No
     return [r for r in recs if r["pose"] is not None], len(units), sess
 
 
+def _bands(ev, figure, key="registration_by_elevation"):
+    """[(band, value)] of one figure per view-elevation band of an EVAL_JSON dict."""
+    return [(b["elevation_deg"], b[figure]) for b in ev[key]]
+
+
 def row(btf, images, cams, n_views, man, sess, work, rectify=False, options=None) -> dict:
     """Stereo on the ``n_views`` most spread views, then evaluate's geometry figures."""
     import numpy as np
@@ -87,14 +92,12 @@ def row(btf, images, cams, n_views, man, sess, work, rectify=False, options=None
     extra = {}
     if rectify:
         extra = {"rectify_wall_s": rectify_s, "reflectance_rel_rms": ev["reflectance_rel_rms"],
-                 "reflectance_by_elevation": [(b["elevation_deg"], b["reflectance_rel_rms"])
-                                              for b in ev["reflectance_by_elevation"]]}
+                 "reflectance_by_elevation": _bands(ev, "reflectance_rel_rms", "reflectance_by_elevation")}
     return {**extra, "views": int(min(n_views, len(images))), "stereo_cpu_s": cpu, "stereo_wall_s": wall,
             "relief_kept": [bool((p["selection"] or {}).get("relief_kept", True)) for p in per_sample],
             "height_rms_texel": ev["height_rms_texel"], "height_rms_texel_per_sample": ev["height_rms_texel_per_sample"],
             "registration_rms_texel": ev["registration_rms_texel"],
-            "registration_by_elevation": [(b["elevation_deg"], b["registration_rms_texel"])
-                                          for b in ev["registration_by_elevation"]],
+            "registration_by_elevation": _bands(ev, "registration_rms_texel"),
             "reliable_min_elevation_deg": ev["reliable_min_elevation_deg"]}
 
 
@@ -104,24 +107,19 @@ def truth_row(btf, man, work) -> dict:
     import numpy as np
 
     from height_refine import rerectify
-    from pipeline.evaluate import evaluate
+    from pipeline.evaluate import evaluate, true_height_map
     from pipeline.grid import TexelGrid
 
-    grid = TexelGrid.from_dict(man["grid"])
-    truth = Path(man["session"]["dir"]) / "truth"
-    h = np.zeros(grid.shape, np.float32)
-    for i in range(len(grid.windows)):
-        rs, cs = grid.sample_window(i)
-        h[rs, cs] = np.load(truth / f"height_s{i}.npy")
+    h_true, _ = true_height_map(Path(man["session"]["dir"]) / "truth", TexelGrid.from_dict(man["grid"]))
+    h = np.nan_to_num(h_true).astype(np.float32)  # the plane between the samples
     out = Path(work) / "true_heights"
     rerectify(man["session"]["dir"], btf, out, h, None)
     ev = evaluate(man["session"]["dir"], out, progress=False)
     return {"views": "true heights", "height_rms_texel": ev["height_rms_texel"],
             "registration_rms_texel": ev["registration_rms_texel"],
-            "registration_by_elevation": [(b["elevation_deg"], b["registration_rms_texel"])
-                                          for b in ev["registration_by_elevation"]],
+            "registration_by_elevation": _bands(ev, "registration_rms_texel"),
             "reflectance_rel_rms": ev["reflectance_rel_rms"],
-            "reflectance_by_elevation": [(b["elevation_deg"], b["reflectance_rel_rms"]) for b in ev["reflectance_by_elevation"]],
+            "reflectance_by_elevation": _bands(ev, "reflectance_rel_rms", "reflectance_by_elevation"),
             "reflectance_per_sample": {x["name"]: x["reflectance_rel_rms"] for x in ev["samples"]},
             "reflectance_per_configuration": [
                 {"id": c["id"], "view_elevation_deg": c["view_elevation_deg"], "light_elevation_deg": c["light_elevation_deg"],

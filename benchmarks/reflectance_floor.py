@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 def shadowed_truth(capture, out):
     from twin.planner.rig import load_rig
+    from twin.simulator.capture import truth_index
     from twin.simulator.render import true_reflectance
     from twin.simulator.scene import load_scene
 
@@ -42,8 +43,7 @@ def shadowed_truth(capture, out):
     tw = json.loads((src / "truth" / "twin.json").read_text())
     scene = load_scene(tw["scene"])
     rig = load_rig(json.loads((src / "session.json").read_text())["rig_path"])
-    slots = sorted(s.slot for s in scene.samples)
-    index = {k: slots.index(s.slot) for k, s in enumerate(scene.samples)}  # as the capture writes it
+    index = truth_index(scene)  # as the capture writes it
     t0 = time.perf_counter()
     for f in sorted((src / "truth" / "configurations").glob("c*.json")):
         q = np.array(json.loads(f.read_text())["joints"])

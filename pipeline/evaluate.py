@@ -123,6 +123,25 @@ def block_mean(a, k):
     return a.reshape(ny // k, k, nx // k, k, *a.shape[2:]).mean(axis=(1, 3))
 
 
+def true_height_map(truth, grid) -> tuple:
+    """(true heights on the grid, texel units, NaN outside the samples' windows; the windows'
+    mask) from a twin session's truth/height_s{i}.npy."""
+    h_true = np.full(grid.shape, np.nan)
+    samples = np.zeros(grid.shape, bool)
+    for i, _w in enumerate(grid.windows):
+        p = Path(truth) / f"height_s{i}.npy"
+        if not p.exists():
+            continue
+        rs, cs = grid.sample_window(i)
+        h = np.load(p)
+        if h.shape != h_true[rs, cs].shape:
+            raise RigTwinError(f"{p}: shape {h.shape} does not match the grid window {h_true[rs, cs].shape} "
+                               f"(processed on a coarser grid? evaluate needs the full texel grid)")
+        h_true[rs, cs] = h
+        samples[rs, cs] = True
+    return h_true, samples
+
+
 def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
     """The EVAL_JSON dict (module docstring) of BTF_DIR against CAPTURE_DIR's truth."""
     from tqdm import tqdm
@@ -160,20 +179,7 @@ def evaluate(capture_dir, btf_dir, report=None, progress=True) -> dict:
         "reproj_rms_px": float(intr["rms_px"]),
     }
 
-    # true heights on the grid (NaN outside the samples' windows)
-    h_true = np.full(grid.shape, np.nan)
-    samples = np.zeros(grid.shape, bool)
-    for i, _w in enumerate(grid.windows):
-        p = truth / f"height_s{i}.npy"
-        if not p.exists():
-            continue
-        rs, cs = grid.sample_window(i)
-        h = np.load(p)
-        if h.shape != h_true[rs, cs].shape:
-            raise RigTwinError(f"{p}: shape {h.shape} does not match the grid window {h_true[rs, cs].shape} "
-                               f"(processed on a coarser grid? evaluate needs the full texel grid)")
-        h_true[rs, cs] = h
-        samples[rs, cs] = True
+    h_true, samples = true_height_map(truth, grid)
     h_est = read_height(btf)
     if h_est is not None:
         d = (h_est - h_true)[samples]

@@ -158,15 +158,11 @@ class TruthWriter:
     """SESSION_DIR/truth/ of a twin session (module docstring): written as units are shot."""
 
     def __init__(self, rig, scene, scale, out, supersample=TRUTH_SUPERSAMPLE, meta=None):
-        from twin.planner.physical import load_physical
         from twin.simulator.render import camera_truth, true_heightfield
 
         self.rig, self.scene, self.scale, self.supersample = rig, scene, scale, supersample
         self.dir = Path(out) / "truth"
-        phys = load_physical(scene.physical) if scene.physical else None
-        slots = list(phys.slots) if phys else [s.slot for s in scene.samples]
-        # truth index i: the sample's window in the pipeline's grid (the physical holder's slots)
-        self.index = {k: slots.index(s.slot) for k, s in enumerate(scene.samples)}
+        self.index = truth_index(scene)
         fileio.write_json(self.dir / "camera.json", camera_truth(scene, rig, scale))
         for k, i in self.index.items():
             with fileio.atomic_path(self.dir / f"height_s{i}.npy") as tmp:
@@ -197,6 +193,17 @@ class TruthWriter:
             k = int(unit["id"].rsplit("_", 1)[1])
             fileio.write_json(self.dir / "target_views" / f"t{k:02d}.json",
                               {"camera_from_board": target_pose(self.scene, self.rig, unit["target_view"]).tolist()})
+
+
+def truth_index(scene) -> dict:
+    """{scene sample index k: truth index i}: i is the sample's window in the pipeline's grid (its
+    slot's place among the physical holder's slots; the scene's slots without one), the ``s{i}``
+    of truth/height_s{i}.npy and of the reflectance files."""
+    from twin.planner.physical import load_physical
+
+    phys = load_physical(scene.physical) if scene.physical else None
+    slots = list(phys.slots) if phys else [s.slot for s in scene.samples]
+    return {k: slots.index(s.slot) for k, s in enumerate(scene.samples)}
 
 
 def truth_records(truth_dir) -> list:
