@@ -450,7 +450,9 @@ def test_region_holds_every_extracted_texel(scene, rig, el_deg):
 def test_shadowed_truth_darkens_a_relief_under_a_grazing_light(scene, rig, variant):
     """``shadowed``: the corduroy under a light 12 deg above the holder (a configuration of the
     README's 1/4 benchmark) loses 13 % of its mean to cast shadows (measured 0.867; leather 0.945,
-    the flat cotton 0.999), never gains; a flat sample has nothing to cast a shadow."""
+    the flat cotton 0.999), never gains; a flat sample has nothing to cast a shadow. The bounds
+    0.80-0.92 sit between the leather's shallower relief and no shadow at all: the shadow rays are
+    deterministic, so the figure moves only when the scene or the ray offsets change."""
     if variant.endswith("spectral"):
         pytest.skip("RGB variants only")
     q = np.array([0.5252248744356955, 2.383551888163557, 3.7130254158178895, 2.927459970515725])
