@@ -19,7 +19,10 @@ Robust to gloss and shadows (``woodham_1980_robust``, each rule a parameter):
 * after a first fit, observations whose residual exceeds ``trim_sigma`` robust standard
   deviations (MAD over the texel's observations, floored at ``trim_floor`` of the texel's mean)
   are dropped and the fit is repeated (highlights off the mirror cone, shadows, interreflection
-  peaks).
+  peaks);
+* a window whose fit still leaves more than ``max_residual_rel`` of its kept observations
+  (median over its texels of the RMS residual over the texel's mean) keeps its stereo heights:
+  no trimming makes a glossy sample's sheen Lambertian, and its normals would add a wrong relief.
 
 The normals are integrated and fused with the stereo heights by least squares
 (``fuse_nehab_2005``; [Neh05]: D. Nehab, S. Rusinkiewicz, J. Davis, R. Ramamoorthi, "Efficiently
@@ -52,6 +55,12 @@ PS_DEFAULTS = {
     "trim_floor": 0.02,              # of the texel's mean observation: noise-free texels keep their data
     "min_observations": 4,           # fewer: no normal (3 unknowns, one spare to reject)
     "min_nz": 0.35,                  # normals steeper than ~70 deg: not trusted
+    # a window whose Lambertian fit leaves more of its kept observations (median over the texels
+    # of RMS residual / mean) keeps its stereo heights: its normals carry the gloss (measured on the
+    # default scene at 1/4, 5 configurations: cotton 0.005, leather 0.035, corduroy 0.044, shantung
+    # 0.100, whose refined heights were worse than the plane, 0.175 against 0.130 texel RMS; the
+    # bound is the geometric mean of the corduroy's and the shantung's)
+    "max_residual_rel": 0.065,
 }
 
 
@@ -123,13 +132,19 @@ def woodham_1980_robust(textures, light_dirs, view_dirs, **options):
         W = W * (np.abs(r) <= opts["trim_sigma"] * scale + 1e-12)
         b, ok = _solve(I, W, L)
     n_used = W.sum(0).astype(int)
+    r = (I - L @ b.T) * W  # what the Lambertian fit leaves of the observations it kept
+    mean = (I * W).sum(0) / np.maximum(W.sum(0), 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        resid = np.sqrt((r * r).sum(0) / np.maximum(W.sum(0), 1)) / np.abs(mean)
     rho = np.linalg.norm(b, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         n = b / rho[:, None]
     ok = ok & (n_used >= opts["min_observations"] - 1) & (rho > 0) & (n[:, 2] >= opts["min_nz"])
     n[~ok] = np.nan
+    resid[~ok] = np.nan
     return {"normal": n.reshape(ny, nx, 3), "rho_pi": rho.reshape(ny, nx), "n_used": n_used.reshape(ny, nx),
-            "ok": ok.reshape(ny, nx), "configurations": sel.tolist(), "reason": None}
+            "ok": ok.reshape(ny, nx), "residual_rel": resid.reshape(ny, nx), "configurations": sel.tolist(),
+            "reason": None}
 
 
 def _masked_median_abs(r, W):
@@ -225,8 +240,14 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
     for st, w in zip(stacks, windows):
         ps = woodham_1980_robust(st, Ls, Vs, **options)
         rec = {"window": [w[0].start, w[0].stop, w[1].start, w[1].stop], "confident_fraction": float(ps["ok"].mean())}
+        resid = float(np.nanmedian(ps["residual_rel"])) if ps["ok"].any() else None
+        if resid is not None:
+            rec["residual_rel_median"] = resid
         if ps["reason"] or ps["ok"].mean() < 0.5:
             rec["reason"] = ps["reason"] or f"normals confident on {ps['ok'].mean():.0%} of the texels: stereo kept"
+        elif resid > opts["max_residual_rel"]:
+            rec["reason"] = (f"the Lambertian fit leaves {resid:.1%} of the observations (median over the texels), over "
+                             f"{opts['max_residual_rel']:.1%}: the normals carry the sample's gloss, stereo kept")
         else:
             p, q = slopes_from_normals(ps["normal"])
             out[w] = fuse_nehab_2005(out[w].astype(float), p, q, ps["ok"], lam=lam).astype(np.float32)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.photometric import fuse_nehab_2005, slopes_from_normals, woodham_1980_robust
+from pipeline.photometric import PS_DEFAULTS, fuse_nehab_2005, slopes_from_normals, woodham_1980_robust
 from twin.errors import RigTwinError
 
 
@@ -85,3 +85,38 @@ def test_fusion_restores_relief_the_stereo_flattened():
     assert np.abs(fused0 - hs).max() < 0.05 * np.abs(hs).max()
     with pytest.raises(RigTwinError, match="lam"):
         fuse_nehab_2005(hs, p, q, ok, lam=0)
+
+
+def test_a_glossy_window_keeps_its_stereo_heights(tmp_path):
+    """residual_rel: what the fit leaves of the observations it kept, per texel. Two windows of the
+    same relief: a Lambertian one leaves nothing (float64: under 1e-9) and is refined; one with a
+    sheen that follows the half vector smoothly (1 + (n.h)^8: every observation off by a
+    different amount, nothing to trim as an outlier) leaves a median 0.114, about the default
+    scene's shantung (0.100), over max_residual_rel (0.065), and keeps its stereo heights, saying
+    why."""
+    from pipeline.btf_io import write_exr
+    from pipeline.grid import TexelGrid
+    from pipeline.photometric import refine_btf_height
+
+    h, n = _surface()
+    lamb = _textures(n, LIGHTS)
+    gloss = lamb.copy()
+    for k, (l, v) in enumerate(zip(LIGHTS, VIEWS)):
+        hv = (l + v) / np.linalg.norm(l + v)
+        gloss[k] *= 1 + (n @ hv) ** 8
+    assert np.nanmax(woodham_1980_robust(lamb, LIGHTS, VIEWS)["residual_rel"]) < 1e-9
+    ny, nx = h.shape
+    (tmp_path / "textures").mkdir()
+    recs = []
+    for k, (l, v) in enumerate(zip(LIGHTS, VIEWS)):
+        tex = np.concatenate([lamb[k], gloss[k]], axis=1).astype(np.float32)
+        write_exr(tmp_path / "textures" / f"c{k}.exr", np.repeat(tex[..., None], 3, -1))
+        recs.append({"id": k, "name": f"c{k}", "light_dir": l.tolist(), "view_dir": v.tolist()})
+    grid = TexelGrid(0.0, 0.0, 1e-4, 2 * nx, ny, ((0, ny, 0, nx), (0, ny, nx, 2 * nx)))
+    h0 = np.zeros((ny, 2 * nx), np.float32)
+    out, info = refine_btf_height(tmp_path, {"configurations": recs}, h0, grid)
+    w_lamb, w_gloss = info["windows"]
+    assert "reason" not in w_lamb and w_lamb["residual_rel_median"] < 1e-6  # float32 textures: 3e-8
+    assert np.corrcoef(out[:, :nx].ravel(), h.ravel())[0, 1] > 0.95  # the relief, from the normals
+    assert w_gloss["residual_rel_median"] == pytest.approx(0.114, abs=0.005)
+    assert "gloss" in w_gloss["reason"] and np.array_equal(out[:, nx:], h0[:, nx:])
