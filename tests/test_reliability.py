@@ -16,9 +16,11 @@ from twin.planner.reliability import (POSE_FLOOR_TEXEL, REGISTRATION_BOUND_TEXEL
 def test_prediction_is_where_the_model_meets_the_bound():
     for relief in (0.0, 0.1, 0.75, 3.0):
         e = predicted_reliable_min_elevation_deg(relief)
-        from twin.planner.reliability import HEIGHT_ERROR_FLOOR_TEXEL, HEIGHT_ERROR_FRACTION, RELIEF_KEPT_TEXEL
+        from twin.planner.reliability import (HEIGHT_ERROR_FLOOR_TEXEL, HEIGHT_ERROR_FRACTION, RELIEF_KEPT_TEXEL,
+                                              SHALLOW_ERROR_FRACTION)
 
-        h = max(HEIGHT_ERROR_FLOOR_TEXEL, (HEIGHT_ERROR_FRACTION if relief > RELIEF_KEPT_TEXEL else 1.0) * relief)
+        frac = HEIGHT_ERROR_FRACTION if relief > RELIEF_KEPT_TEXEL else SHALLOW_ERROR_FRACTION
+        h = max(HEIGHT_ERROR_FLOOR_TEXEL, frac * relief)
         from twin.planner.reliability import predicted_height_error_texel
 
         assert predicted_height_error_texel(relief) == pytest.approx(h)

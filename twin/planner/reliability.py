@@ -2,17 +2,20 @@
 
 A texel's rectified position is wrong by about its height error times 1 / tan(view elevation)
 (the texture is sampled at the wrong 3D point, seen along the view ray). The pipeline's height
-error grows with the sample's relief (the stereo recovers part of a deep relief; a glossy sample
-falls back to the plane and keeps all of it as error), so the lowest elevation at which a sample
-still registers to ``REGISTRATION_BOUND_TEXEL`` follows from its expected relief alone:
+error grows with the sample's relief (the stereo recovers part of a deep relief and gives a
+shallow one the plane, which the photometric refinement recovers in part on a matte sample and not
+on a glossy one), so the lowest elevation at which a sample still registers to
+``REGISTRATION_BOUND_TEXEL`` follows from its expected relief alone:
 
     height_err  = max(HEIGHT_ERROR_FLOOR_TEXEL, f * relief_rms), f = HEIGHT_ERROR_FRACTION when
-                  relief_rms > RELIEF_KEPT_TEXEL (the stereo keeps it), else 1 (the plane)
+                  relief_rms > RELIEF_KEPT_TEXEL (the stereo keeps it), else SHALLOW_ERROR_FRACTION
+                  (the stereo's plane, refined by the textures' shading where the sample is matte)
     registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (REGISTRATION_GAIN * height_err / tan e)^2)
     reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
 
-The constants are measured (docs/experiments/grazing_geometry.md, the command there): fitted on
-one session, checked against ``reliable_min_elevation_deg`` of ``rigtwin evaluate`` on another.
+The constants are measured (docs/experiments/grazing_geometry.md, the command there) against
+``reliable_min_elevation_deg`` of ``rigtwin evaluate``: fitted on the default scene's 1/4 session
+and checked on the same session, so the 5-degree agreement there is a fit, not a validation.
 The relief is a number the user gives per holder slot (RMS height about the sample's mean, mm),
 or the twin's truth when planning with a scene. Units: degrees and millimetres at the edges only.
 """
@@ -27,15 +30,20 @@ from twin.errors import RigTwinError
 REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # measured on the default scene (docs/experiments/grazing_geometry.md): height error RMS against
 # relief RMS over the four samples, and the registration against height_err / tan(elevation)
-# (1/8 scale, 9 views, and 1/4 scale, 13 views, 81-5 deg: the glossy and the flat samples, relief
-# 0.09-0.24 texel RMS, get the plane, so their error is their relief, 1.00; the corduroy, 0.75
-# texel, keeps its relief with 0.63 of it as error at 1/4 (stereo and the multi-view refinement at
-# 1.31 px per texel, what the real camera's images give the stereo after binning); a twin render at
-# 1/8 (0.65 px per texel, no refinement) keeps 0.90 and registers worse than this predicts; the
-# registration fit through the origin on views below 60 deg gives a gain of 0.94 and 0.92,
-# rounded up to 1: the views just past the bound sit 3-6 % over the through-the-origin line)
+# (1/4 scale, 16 spp, the README's 13 configurations, 81-5 deg, processed with the defaults: the
+# stereo, its multi-view refinement at 1.31 px per texel, what the real camera's images give it
+# after binning, and the photometric refinement from the configurations' shading). The corduroy,
+# 0.75 texel, is kept by the stereo and refined to 0.42 of it as error. The stereo gives the
+# shallower samples (0.09-0.24 texel) the plane; the photometric refinement then recovers part of
+# the matte ones' relief (cotton 0.72, leather 0.60 of it as error) and leaves a glossy one the
+# plane (shantung, 1.00: its Lambertian fit fails pipeline.photometric's residual gate). The plan
+# does not know which sample is glossy: 0.75 is the fraction that keeps all three predictions
+# within 5 deg of the measured elevations (4.7, 1.5 and 4.3 deg). The registration fit through
+# the origin on views below 60 deg gives a gain of 0.91 (36 points; 0.92 and 0.94 on earlier
+# sessions), rounded up to 1: the views just past the bound sit 3-6 % over the line.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
-HEIGHT_ERROR_FRACTION = 0.63     # of a kept relief
+HEIGHT_ERROR_FRACTION = 0.42     # of a kept relief
+SHALLOW_ERROR_FRACTION = 0.75    # of a relief the stereo drops (the photometric refinement's share)
 HEIGHT_ERROR_FLOOR_TEXEL = 0.05
 REGISTRATION_GAIN = 1.0
 POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intrinsics): 0.04-0.09 texel
@@ -44,7 +52,7 @@ POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intr
 def predicted_height_error_texel(relief_rms_texel: float) -> float:
     if not (math.isfinite(relief_rms_texel) and relief_rms_texel >= 0):
         raise RigTwinError(f"relief must be a finite number >= 0 texel, got {relief_rms_texel}")
-    frac = HEIGHT_ERROR_FRACTION if relief_rms_texel > RELIEF_KEPT_TEXEL else 1.0  # dropped: the plane, all of it
+    frac = HEIGHT_ERROR_FRACTION if relief_rms_texel > RELIEF_KEPT_TEXEL else SHALLOW_ERROR_FRACTION
     return max(HEIGHT_ERROR_FLOOR_TEXEL, frac * relief_rms_texel)
 
 
