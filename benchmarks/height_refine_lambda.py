@@ -25,7 +25,9 @@ def main(argv=None):
     a = ap.parse_args(argv)
     m = read_manifest(a.btf)
     g = TexelGrid.from_dict(m["grid"])
-    h0 = read_exr(Path(a.btf) / "height.exr")
+    # the stereo's heights: height_stereo.exr where the process stage refined them already
+    stereo = Path(a.btf) / "height_stereo.exr"
+    h0 = read_exr(stereo if stereo.exists() else Path(a.btf) / "height.exr")
     recs = [r for r in m["configurations"] if r.get("name")]
     L = [np.array(r["light_dir"]) for r in recs]
     V = [np.array(r["view_dir"]) for r in recs]
