@@ -14,8 +14,8 @@ on a glossy one), so the lowest elevation at which a sample still registers to
     reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
 
 The constants are measured (docs/experiments/grazing_geometry.md, the command there) against
-``reliable_min_elevation_deg`` of ``rigtwin evaluate``: fitted on the default scene's 1/4 session
-and checked on the same session, so the 5-degree agreement there is a fit, not a validation.
+``reliable_min_elevation_deg`` of ``rigtwin evaluate``: fitted on two sessions of the default
+scene at 1/4, so the 5-degree agreement there is a fit, not a validation.
 The relief is a number the user gives per holder slot (RMS height about the sample's mean, mm),
 or the twin's truth when planning with a scene. Units: degrees and millimetres at the edges only.
 """
@@ -29,23 +29,25 @@ from twin.errors import RigTwinError
 
 REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # measured on the default scene (docs/experiments/grazing_geometry.md): height error RMS against
-# relief RMS over the four samples, and the registration against height_err / tan(elevation)
-# (1/4 scale, 16 spp, the README's 13 configurations, 81-5 deg, processed with the defaults: the
-# stereo, its multi-view refinement at 1.31 px per texel, what the real camera's images give it
-# after binning, and the photometric refinement from the configurations' shading). The corduroy,
-# 0.75 texel, is kept by the stereo and refined to 0.42 of it as error. The stereo gives the
-# shallower samples (0.09-0.24 texel) the plane; the photometric refinement then recovers part of
-# the matte ones' relief (cotton 0.72, leather 0.60 of it as error) and leaves a glossy one the
-# plane (shantung, 1.00: its Lambertian fit fails pipeline.photometric's residual gate). The plan
-# does not know which sample is glossy: 0.75 is the fraction that keeps all three predictions
-# within 5 deg of the measured elevations (4.7, 1.5 and 4.3 deg). The registration fit through
-# the origin on views below 60 deg gives a gain of 0.91 (36 points; 0.92 and 0.94 on earlier
-# sessions), rounded up to 1: the views just past the bound sit 3-6 % over the line.
+# relief RMS over the four samples, and the registration against height_err / tan(elevation), on
+# two 1/4-scale, 16-spp sessions (13 configurations 81-5 deg, seed 0; 11 others, seed 1) processed
+# with the defaults: the stereo, its multi-view refinement at 1.31 px per texel (what the real
+# camera's images give it after binning) and the photometric refinement from the configurations'
+# shading. The corduroy, 0.75 texel, is kept by the stereo and refined to 0.42 / 0.38 of it as
+# error. The stereo gives the shallower samples (0.09-0.24 texel) the plane; the photometric
+# refinement recovers part of the matte ones' relief (cotton 0.72 / 0.66, leather 0.60 / 0.60 of
+# it as error) and leaves a glossy one the plane (shantung, 1.00: its Lambertian fit fails
+# pipeline.photometric's residual gate). The plan does not know which sample is glossy: 0.84 is the
+# shallow fraction that keeps the three shallow samples' predictions within 5 deg on both
+# sessions. The registration fit through the origin on views below 60 deg gives a gain of 0.902
+# (68 points; 0.910 and 0.892 apart). Predicted against measured, the largest gap is 4.6 deg
+# (shantung, predicted 11.2, measured 15.8 and 15.3); the corduroy's 28.4 lies between its
+# sessions' 32.1 and 24.6. Fitted on both sessions: no held-out session checks it.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
-HEIGHT_ERROR_FRACTION = 0.42     # of a kept relief
-SHALLOW_ERROR_FRACTION = 0.75    # of a relief the stereo drops (the photometric refinement's share)
+HEIGHT_ERROR_FRACTION = 0.40     # of a kept relief
+SHALLOW_ERROR_FRACTION = 0.84    # of a relief the stereo drops (the photometric refinement's share)
 HEIGHT_ERROR_FLOOR_TEXEL = 0.05
-REGISTRATION_GAIN = 1.0
+REGISTRATION_GAIN = 0.9
 POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intrinsics): 0.04-0.09 texel
 
 
