@@ -56,11 +56,13 @@ PS_DEFAULTS = {
     "min_observations": 4,           # fewer: no normal (3 unknowns, one spare to reject)
     "min_nz": 0.35,                  # normals steeper than ~70 deg: not trusted
     # a window whose Lambertian fit leaves more of its kept observations (median over the texels
-    # of RMS residual / mean) keeps its stereo heights: its normals carry the gloss (measured on the
-    # default scene at 1/4, 5 configurations: cotton 0.005, leather 0.035, corduroy 0.044, shantung
-    # 0.100, whose refined heights were worse than the plane, 0.175 against 0.130 texel RMS; the
-    # bound is the geometric mean of the corduroy's and the shantung's)
-    "max_residual_rel": 0.065,
+    # of RMS residual / mean) keeps its stereo heights: its normals carry the gloss. Measured on the
+    # default scene, 5 configurations each (q4 and q4b at 1/4, h2 at 1/2;
+    # docs/experiments/grazing_geometry.md): cotton 0.004-0.005, leather 0.028-0.034, corduroy
+    # 0.045-0.047, shantung 0.077-0.103, whose refined heights were worse than the plane (q4: 0.175
+    # against 0.130 texel RMS). The bound is the geometric mean of the corduroy's highest and the
+    # shantung's lowest: 1.28 x from each
+    "max_residual_rel": 0.060,
 }
 
 

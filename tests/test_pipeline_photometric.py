@@ -92,7 +92,7 @@ def test_a_glossy_window_keeps_its_stereo_heights(tmp_path):
     same relief: a Lambertian one leaves nothing (float64: under 1e-9) and is refined; one with a
     sheen that follows the half vector smoothly (1 + (n.h)^8: every observation off by a
     different amount, nothing to trim as an outlier) leaves a median 0.114, about the default
-    scene's shantung (0.100), over max_residual_rel (0.065), and keeps its stereo heights, saying
+    scene's shantung (0.077-0.103), over max_residual_rel (0.060), and keeps its stereo heights, saying
     why."""
     from pipeline.btf_io import write_exr
     from pipeline.grid import TexelGrid
