@@ -91,7 +91,7 @@ def test_a_glossy_window_keeps_its_stereo_heights(tmp_path):
     """residual_rel: what the fit leaves of the observations it kept, per texel. Two windows of the
     same relief: a Lambertian one leaves nothing (float64: under 1e-9) and is refined; one with a
     sheen that follows the half vector smoothly (1 + (n.h)^8: every observation off by a
-    different amount, nothing to trim as an outlier) leaves a median 0.114, about the default
+    different amount, nothing to trim as an outlier) leaves a median 0.1137, about the default
     scene's shantung (0.077-0.103), over max_residual_rel (0.060), and keeps its stereo heights, saying
     why."""
     from pipeline.btf_io import write_exr
@@ -118,5 +118,5 @@ def test_a_glossy_window_keeps_its_stereo_heights(tmp_path):
     w_lamb, w_gloss = info["windows"]
     assert "reason" not in w_lamb and w_lamb["residual_rel_median"] < 1e-6  # float32 textures: 3e-8
     assert np.corrcoef(out[:, :nx].ravel(), h.ravel())[0, 1] > 0.95  # the relief, from the normals
-    assert w_gloss["residual_rel_median"] == pytest.approx(0.114, abs=0.005)
+    assert w_gloss["residual_rel_median"] == pytest.approx(0.11375, abs=1e-4)  # float64 0.113747, float32 the same to 3e-8
     assert "gloss" in w_gloss["reason"] and np.array_equal(out[:, nx:], h0[:, nx:])
