@@ -5,7 +5,9 @@ Takes a processed BTF (read only), refines its heights from its own textures
 again with the refined heights into OUT/lam_<lam>/ (the process stage's own task,
 pipeline.process.configuration_task, serially), evaluates both against the session's truth and
 prints side by side: height RMS per sample, registration and reflectance per view-elevation
-band, reliable_min_elevation_deg per sample, and the refinement's CPU time.
+band, reliable_min_elevation_deg per sample, and the refinement's CPU time. A BTF the process
+stage refined already (it has height_stereo.exr) is first rectified again with its stereo
+heights into OUT/stereo, the baseline, as with --height.
 
 Run: OMP_NUM_THREADS=1 .venv/bin/python benchmarks/height_refine.py --session S --btf B --out O
      [--lam 0.05 0.01]
@@ -14,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ def rerectify(session_dir, btf_in, out, height, refine_info, progress=False, ste
     """OUT: BTF_IN's manifest with ``height`` and every texture rectified again with it."""
     from tqdm import tqdm
 
-    from pipeline.btf_io import read_manifest, write_exr, write_manifest
+    from pipeline.btf_io import read_exr, read_manifest, read_stereo_height, write_exr, write_manifest
     from pipeline.process import _noise_record, configuration_task
     from pipeline.session import read_session_input
 
@@ -32,7 +33,7 @@ def rerectify(session_dir, btf_in, out, height, refine_info, progress=False, ste
     out = Path(out)
     (out / "textures").mkdir(parents=True, exist_ok=True)
     write_exr(out / "height.exr", height)
-    shutil.copy(stereo_from or (Path(btf_in) / "height.exr"), out / "height_stereo.exr")
+    write_exr(out / "height_stereo.exr", read_exr(stereo_from) if stereo_from else read_stereo_height(btf_in))
     opts = man["options"]
     noise_task, _ = _noise_record(sess, man["session"]["image_size"][0], opts, lambda m: None)
     cal = man["calibration"]
@@ -77,6 +78,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    if not a.height and (Path(a.btf) / "height_stereo.exr").exists():
+        a.height = str(Path(a.btf) / "height_stereo.exr")  # the BTF is refined already: its stereo is the baseline
     if a.height:
         from pipeline.btf_io import read_exr
 

@@ -13,7 +13,7 @@ import numpy as np
 
 
 def main(argv=None):
-    from pipeline.btf_io import read_exr, read_manifest, texture_path
+    from pipeline.btf_io import read_exr, read_manifest, read_stereo_height, texture_path
     from pipeline.grid import TexelGrid
     from pipeline.photometric import (PS_DEFAULTS, fuse_nehab_2005, select_observations, slopes_from_normals,
                                       woodham_1980_robust)
@@ -25,9 +25,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     m = read_manifest(a.btf)
     g = TexelGrid.from_dict(m["grid"])
-    # the stereo's heights: height_stereo.exr where the process stage refined them already
-    stereo = Path(a.btf) / "height_stereo.exr"
-    h0 = read_exr(stereo if stereo.exists() else Path(a.btf) / "height.exr")
+    h0 = read_stereo_height(a.btf)
     recs = [r for r in m["configurations"] if r.get("name")]
     L = [np.array(r["light_dir"]) for r in recs]
     V = [np.array(r["view_dir"]) for r in recs]

@@ -133,3 +133,10 @@ def iter_textures(btf_dir, manifest: dict | None = None, window=None):
 def read_height(btf_dir) -> np.ndarray | None:
     p = Path(btf_dir) / "height.exr"
     return read_exr(p) if p.exists() else None
+
+
+def read_stereo_height(btf_dir) -> np.ndarray | None:
+    """The stereo's heights of a BTF: ``height_stereo.exr`` where the process stage refined them
+    (``height.exr`` then holds the refined ones), else ``height.exr``; None when neither exists."""
+    p = Path(btf_dir) / "height_stereo.exr"
+    return read_exr(p) if p.exists() else read_height(btf_dir)
