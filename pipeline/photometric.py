@@ -24,6 +24,12 @@ Robust to gloss and shadows (``woodham_1980_robust``, each rule a parameter):
   (median over its texels of the RMS residual over the texel's mean) keeps its stereo heights:
   no trimming makes a glossy sample's sheen Lambertian, and its normals would add a wrong relief.
 
+The textures are blurred (lens, pixel, demosaicing, the rectification's resampling), so the normals
+are those of a smoothed surface: slopes across the default corduroy's wales came out at 0.68 of
+the truth's. When the process stage gives the camera (``refine_btf_height(blur=...)``), the slopes
+are deconvolved by the used textures' mean blur, modelled from the rig's description
+(pipeline.blur: a Wiener filter whose gain stays under ``deblur_max_gain``).
+
 The normals are integrated and fused with the stereo heights by least squares
 (``fuse_nehab_2005``; [Neh05]: D. Nehab, S. Rusinkiewicz, J. Davis, R. Ramamoorthi, "Efficiently
 combining positions and normals for precise 3D geometry", SIGGRAPH 2005: positions give the low
@@ -63,6 +69,10 @@ PS_DEFAULTS = {
     # against 0.130 texel RMS). The bound is the geometric mean of the corduroy's highest and the
     # shantung's lowest: 1.28 x from each
     "max_residual_rel": 0.060,
+    # the slopes are deblurred by the textures' blur (pipeline.blur: lens, pixel, demosaicing,
+    # rectification, through each texture's texel Jacobian) when the process stage gives it, the
+    # gain of no frequency over this (the noise bound; docs/experiments/grazing_geometry.md)
+    "deblur_max_gain": 4.0,
 }
 
 
@@ -203,14 +213,18 @@ def fuse_nehab_2005(h_stereo, p, q, ok, lam=0.05, smooth=1e-3):
     return spsolve(M, r).reshape(ny, nx)
 
 
-def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observations=200, **options):
+def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observations=200, blur=None, **options):
     """Heights of every sample window of ``grid`` refined by the BTF's own textures: robust
     photometric stereo (``woodham_1980_robust``) on the configurations that pass its rules (at
     most ``max_observations``, spread over the light directions by farthest-point sampling: grey
     float32 textures, 1 MB each at 512^2 texels), fused with ``height`` (``fuse_nehab_2005``).
+    ``blur``: None, or {"var_px": the images' blur (pipeline.blur.image_blur_var_px), "K", "dist":
+    the calibrated camera}: the normals' slopes are then deblurred by the mean of the used textures'
+    blur at the window's centre (``pipeline.blur.texel_blur_cov`` from each record's pose) before
+    the fusion, no frequency gaining over ``deblur_max_gain``.
     Returns (refined height (ny, nx) float32, record for the manifest: per window the
-    configurations used, the confident fraction and the reason when a window kept its stereo
-    heights)."""
+    configurations used, the confident fraction, the blur divided out and the reason when a
+    window kept its stereo heights)."""
     from pipeline.btf_io import read_exr, texture_path
 
     opts = dict(PS_DEFAULTS, **options)
@@ -252,6 +266,24 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
                              f"{opts['max_residual_rel']:.1%}: the normals carry the sample's gloss, stereo kept")
         else:
             p, q = slopes_from_normals(ps["normal"])
+            if blur is not None:
+                p, q, rec["deblur_cov_texel2"] = _deblur_slopes(p, q, ps["ok"], [recs[k] for k in sel], blur, grid, w,
+                                                                opts["deblur_max_gain"])
             out[w] = fuse_nehab_2005(out[w].astype(float), p, q, ps["ok"], lam=lam).astype(np.float32)
         info["windows"].append(rec)
     return out, info
+
+
+def _deblur_slopes(p, q, ok, recs, blur, grid, w, max_gain):
+    """The slopes (p, q) with the used textures' mean blur at the window's centre divided out
+    (pipeline.blur); texels without a confident normal enter as slope 0 and stay unweighted in
+    the fusion. Returns (p, q, the covariance as a nested list)."""
+    from pipeline.blur import deblur_gaussian, texel_blur_cov
+
+    row, col = (w[0].start + w[0].stop - 1) / 2, (w[1].start + w[1].stop - 1) / 2
+    cov = np.mean([texel_blur_cov(blur["var_px"], blur["K"], blur["dist"], r["pose"]["rvec"], r["pose"]["tvec"],
+                                  grid, row, col) for r in recs], axis=0)
+    good = ok & np.isfinite(p) & np.isfinite(q)
+    p = deblur_gaussian(np.where(good, p, 0.0), cov, max_gain)
+    q = deblur_gaussian(np.where(good, q, 0.0), cov, max_gain)
+    return p, q, np.round(cov, 6).tolist()

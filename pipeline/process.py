@@ -424,23 +424,28 @@ def _calibrate(run: _Run, noise, scale: float) -> _Calibration:
     return _Calibration(cam, intrinsics, rad, colour, info, led)
 
 
-def _refine_height(ex, run: _Run, recs, tasks, height_path, height_info):
-    """Stage 4b: the stereo heights refined by the textures' shading (pipeline.photometric), kept
-    as height_stereo.exr; when any window changed, the textures are rectified again."""
+def _refine_height(ex, run: _Run, cal: _Calibration, recs, tasks, height_path, height_info):
+    """Stage 4b: the stereo heights refined by the textures' shading (pipeline.photometric; the
+    slopes deblurred by the rig camera's blur, pipeline.blur), kept as height_stereo.exr; when any
+    window changed, the textures are rectified again."""
+    from pipeline.blur import image_blur_var_px
     from pipeline.btf_io import read_exr, write_exr
     from pipeline.photometric import refine_btf_height
 
     t0 = time.perf_counter()
     h0 = read_exr(height_path)
+    blur = {"var_px": image_blur_var_px(run.sess.rig.camera, int(cal.intrinsics["image_size"][0]), run.opts.demosaic),
+            "K": cal.camera.K, "dist": cal.camera.dist}
     h1, info = refine_btf_height(run.out, {"configurations": recs}, h0, run.grid,
-                                 lam=float(run.opts.height_refine_lambda))
+                                 lam=float(run.opts.height_refine_lambda), blur=blur)
+    info["blur_var_px"] = blur["var_px"]
     changed = any("reason" not in w for w in info["windows"])
     if changed:
         write_exr(run.out / "height_stereo.exr", h0)
         write_exr(height_path, h1)
     run.timings["height_refine"] = time.perf_counter() - t0
     height_info["refine"] = info
-    run.stages["height_refine"] = "pipeline.photometric.refine_btf_height (woodham_1980_robust, fuse_nehab_2005)"
+    run.stages["height_refine"] = "pipeline.photometric.refine_btf_height (woodham_1980_robust, deblur_gaussian, fuse_nehab_2005)"
     if not changed:
         return recs
     t0 = time.perf_counter()
@@ -563,7 +568,7 @@ def _per_image_stages(ex, run: _Run, cal: _Calibration) -> dict:
     timings["textures"] = time.perf_counter() - t0
     run.stages["textures"] = "pipeline.process.configuration_task (hdr, radiometry, frame, rectify)"
     if opts.height_refine is not None and height_path is not None:
-        recs = _refine_height(ex, run, recs, tasks, height_path, height_info)
+        recs = _refine_height(ex, run, cal, recs, tasks, height_path, height_info)
     gains = [r["hdr"]["snr_gain_db"] for r in recs if r.get("hdr")]
     timings["total"] = time.perf_counter() - run.t_start
     info = cal.info
