@@ -33,20 +33,23 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # two 1/4-scale, 16-spp sessions (13 configurations 81-5 deg, seed 0; 11 others, seed 1) processed
 # with the defaults: the stereo, its multi-view refinement at 1.31 px per texel (what the real
 # camera's images give it after binning) and the photometric refinement from the configurations'
-# shading. The corduroy, 0.75 texel, is kept by the stereo and refined to 0.42 / 0.38 of it as
-# error. The stereo gives the shallower samples (0.09-0.24 texel) the plane; the photometric
-# refinement recovers part of the matte ones' relief (cotton 0.72 / 0.66, leather 0.60 / 0.60 of
-# it as error) and leaves a glossy one the plane (shantung, 1.00: its Lambertian fit fails
-# pipeline.photometric's residual gate). The plan does not know which sample is glossy: 0.84 is the
-# shallow fraction that keeps the three shallow samples' predictions within 5 deg on both
-# sessions. The registration fit through the origin on views below 60 deg gives a gain of 0.902
-# (68 points; 0.910 and 0.892 apart). Predicted against measured, the largest gap is 4.6 deg
-# (shantung, predicted 11.2, measured 15.8 and 15.3); the corduroy's 28.4 lies between its
-# sessions' 32.1 and 24.6. Fitted on both sessions: no held-out session checks it.
+# shading, its slopes deblurred by the textures' modelled blur. The corduroy, 0.75 texel, is kept
+# by the stereo and refined to 0.37 / 0.35 of it as error. The stereo gives the shallower samples
+# (0.09-0.24 texel) the plane; the photometric refinement recovers part of the matte ones' relief
+# (cotton 0.61 / 0.54, leather 0.50 / 0.51 of it as error: SHALLOW_ERROR_FRACTION 0.55) and leaves
+# a glossy one the plane (shantung, 0.131 texel: its Lambertian fit fails pipeline.photometric's
+# residual gate). The plan does not know which sample is glossy, and no fraction of the relief
+# fits both the shantung and the leather within 5 deg (0.81 or more for the one, 0.72 or less for
+# the other): the floor of 0.12 texel is the error a shallow glossy sample keeps, so the
+# prediction is conservative for a matte one (cotton: predicted 12.2, measured 8.6 and 9.1). The
+# registration fit through the origin on views below 60 deg gives a gain of 0.905 (68 points;
+# 0.9 kept). Predicted against measured, the largest gap is 3.6 deg (shantung 12.2 against 15.8,
+# cotton 12.2 against 8.6); the corduroy's 25.9 lies between its sessions' 28.7 and 22.5. Fitted
+# on both sessions: no held-out session checks it.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
-HEIGHT_ERROR_FRACTION = 0.40     # of a kept relief
-SHALLOW_ERROR_FRACTION = 0.84    # of a relief the stereo drops (the photometric refinement's share)
-HEIGHT_ERROR_FLOOR_TEXEL = 0.05
+HEIGHT_ERROR_FRACTION = 0.36     # of a kept relief
+SHALLOW_ERROR_FRACTION = 0.55    # of a relief the stereo drops (the photometric refinement's share on a matte one)
+HEIGHT_ERROR_FLOOR_TEXEL = 0.12  # a shallow glossy sample keeps the plane (shantung: 0.131)
 REGISTRATION_GAIN = 0.9
 POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intrinsics): 0.04-0.09 texel
 
