@@ -115,21 +115,25 @@ def test_refinement_with_the_textures_blur_recovers_more_relief(tmp_path):
     flattened stereo heights with the blur divided out lands closer to the truth than without."""
     from pipeline.btf_io import write_exr
     from pipeline.photometric import refine_btf_height
-    from tests.test_pipeline_photometric import LIGHTS, VIEWS, _textures
+    def unit(el, az):
+        e, a = math.radians(el), math.radians(az)
+        return np.array([math.cos(e) * math.cos(a), math.cos(e) * math.sin(a), math.sin(e)])
 
+    lights = [unit(e, a) for e, a in [(70, 0), (55, 70), (60, 150), (45, 220), (50, 300), (35, 30)]]
+    views = [unit(50, a + 30) for a in (0, 70, 150, 220, 300, 30)]  # off the mirror cone
     ny, nx = 64, 64
     r, cc = np.mgrid[0:ny, 0:nx].astype(float)
     h = 1.2 * np.sin(2 * np.pi * cc / 7.0) + 0.6 * np.sin(2 * np.pi * r / 5.0)
     hc, hr = np.gradient(h, axis=1), np.gradient(h, axis=0)
     n = np.stack([-hc, -hr, np.ones_like(h)], -1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    T = np.stack([gaussian_filter(t, 1.0, mode="reflect") for t in _textures(n, LIGHTS)])
+    T = np.stack([gaussian_filter(np.clip(n @ l, 0, None) * 0.5 / np.pi, 1.0, mode="reflect") for l in lights])
     grid = TexelGrid(0.0, 0.0, 1e-4, nx, ny, ((0, ny, 0, nx),))
     s = 1.3
     K, rvec, tvec = _camera_over(grid, ny / 2, nx / 2, 0.9, 90.0, s * 0.9 / grid.spacing)
     (tmp_path / "textures").mkdir()
     recs = []
-    for k, (l, v) in enumerate(zip(LIGHTS, VIEWS)):  # the pose gives the blur only
+    for k, (l, v) in enumerate(zip(lights, views)):  # the pose gives the blur only
         write_exr(tmp_path / "textures" / f"c{k}.exr", np.repeat(T[k][..., None], 3, -1).astype(np.float32))
         recs.append({"id": k, "name": f"c{k}", "light_dir": l.tolist(), "view_dir": v.tolist(),
                      "pose": {"rvec": rvec.tolist(), "tvec": tvec.tolist()}})
@@ -142,4 +146,4 @@ def test_refinement_with_the_textures_blur_recovers_more_relief(tmp_path):
     inner = (slice(6, -6), slice(6, -6))
     e_plain = np.sqrt(np.mean((plain - h)[inner] ** 2))
     e_sharp = np.sqrt(np.mean((sharp - h)[inner] ** 2))
-    assert e_sharp < 0.7 * e_plain  # measured 0.525 -> 0.301 (no noise: the deblur's gain is the point)
+    assert e_sharp < 0.7 * e_plain  # measured 0.524 -> 0.300 (no noise: the deblur's gain is the point)
