@@ -64,7 +64,9 @@ def main(argv=None):
     from pipeline.btf_io import read_height, read_manifest
     from pipeline.evaluate import evaluate
     from pipeline.grid import TexelGrid
+    from pipeline.blur import btf_blur
     from pipeline.photometric import refine_btf_height
+    from pipeline.session import read_session_input
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--session", required=True)
@@ -89,10 +91,11 @@ def main(argv=None):
     man = read_manifest(a.btf)
     grid = TexelGrid.from_dict(man["grid"])
     h0 = read_height(a.btf)
+    blur = btf_blur(man, read_session_input(a.session, log=lambda m: None).rig.camera)  # as the process stage deblurs
     res = {"stereo": summary(evaluate(a.session, a.btf, progress=False))}
     for lam in a.lam:
         t0 = time.process_time()
-        h1, info = refine_btf_height(a.btf, man, h0, grid, lam=lam)
+        h1, info = refine_btf_height(a.btf, man, h0, grid, lam=lam, blur=blur)
         cpu = time.process_time() - t0
         d = out / f"lam_{lam:g}"
         rerectify(a.session, a.btf, d, h1, info)

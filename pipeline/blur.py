@@ -65,6 +65,20 @@ def image_blur_var_px(camera, image_width: int, demosaic_method: str) -> float:
     return optics + demosaic_var_px(camera.cfa, demosaic_method)
 
 
+def rectification_blur(camera, image_width: int, demosaic_method: str, K, dist) -> dict:
+    """What pipeline.photometric.refine_btf_height(blur=) takes: the images' blur (px^2,
+    ``image_blur_var_px``) and the calibrated camera (K, dist) that maps it into texels."""
+    return {"var_px": image_blur_var_px(camera, image_width, demosaic_method), "K": np.asarray(K, float),
+            "dist": np.asarray(dist, float)}
+
+
+def btf_blur(manifest: dict, camera) -> dict:
+    """``rectification_blur`` of a BTF_DIR's manifest: its calibrated camera, the image width of its
+    intrinsics and its demosaicing option; ``camera`` the rig's (twin.planner.rig.CameraSpec)."""
+    intr = manifest["calibration"]["intrinsics"]
+    return rectification_blur(camera, int(intr["image_size"][0]), manifest["options"]["demosaic"], intr["K"], intr["dist"])
+
+
 def texel_blur_cov(var_px: float, K, dist, rvec, tvec, grid, row: float, col: float) -> np.ndarray:
     """(2, 2) blur covariance (texel^2, axes: columns, rows) of a texture rectified from an image of
     isotropic blur ``var_px`` (px^2, plus the rectification's bilinear tent) at texel (row, col) of

@@ -267,17 +267,19 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
         else:
             p, q = slopes_from_normals(ps["normal"])
             if blur is not None:
-                p, q, rec["deblur_cov_texel2"] = _deblur_slopes(p, q, ps["ok"], [recs[k] for k in sel], blur, grid, w,
+                p, q, rec["deblur_cov_texel2"] = deblur_slopes(p, q, ps["ok"], [recs[k] for k in sel], blur, grid, w,
                                                                 opts["deblur_max_gain"])
             out[w] = fuse_nehab_2005(out[w].astype(float), p, q, ps["ok"], lam=lam).astype(np.float32)
         info["windows"].append(rec)
     return out, info
 
 
-def _deblur_slopes(p, q, ok, recs, blur, grid, w, max_gain):
-    """The slopes (p, q) with the used textures' mean blur at the window's centre divided out
-    (pipeline.blur); texels without a confident normal enter as slope 0 and stay unweighted in
-    the fusion. Returns (p, q, the covariance as a nested list)."""
+def deblur_slopes(p, q, ok, recs, blur, grid, w, max_gain):
+    """The slopes (p, q) of window ``w`` (row and column slices of ``grid``) with the mean blur of
+    the textures of ``recs`` (manifest records with their poses) at the window's centre divided out
+    (pipeline.blur; ``blur`` as refine_btf_height takes it); texels without a confident normal
+    (``ok`` False) enter as slope 0 and stay unweighted in the fusion. Returns (p, q, the
+    covariance as a nested list)."""
     from pipeline.blur import deblur_gaussian, texel_blur_cov
 
     row, col = (w[0].start + w[0].stop - 1) / 2, (w[1].start + w[1].stop - 1) / 2

@@ -428,14 +428,14 @@ def _refine_height(ex, run: _Run, cal: _Calibration, recs, tasks, height_path, h
     """Stage 4b: the stereo heights refined by the textures' shading (pipeline.photometric; the
     slopes deblurred by the rig camera's blur, pipeline.blur), kept as height_stereo.exr; when any
     window changed, the textures are rectified again."""
-    from pipeline.blur import image_blur_var_px
+    from pipeline.blur import rectification_blur
     from pipeline.btf_io import read_exr, write_exr
     from pipeline.photometric import refine_btf_height
 
     t0 = time.perf_counter()
     h0 = read_exr(height_path)
-    blur = {"var_px": image_blur_var_px(run.sess.rig.camera, int(cal.intrinsics["image_size"][0]), run.opts.demosaic),
-            "K": cal.camera.K, "dist": cal.camera.dist}
+    blur = rectification_blur(run.sess.rig.camera, int(cal.intrinsics["image_size"][0]), run.opts.demosaic,
+                              cal.camera.K, cal.camera.dist)
     h1, info = refine_btf_height(run.out, {"configurations": recs}, h0, run.grid,
                                  lam=float(run.opts.height_refine_lambda), blur=blur)
     info["blur_var_px"] = blur["var_px"]
