@@ -38,7 +38,7 @@ def test_image_blur_adds_diffraction_pixel_and_demosaicing():
     quarter = image_blur_var_px(cam, cam.width_px // 4, "bilinear")
     diff_full = (0.42 * 550e-9 * cam.f_number / cam.pixel_pitch) ** 2  # (1.23 px)^2 at full scale
     assert full == pytest.approx(diff_full + 1 / 12 + 5 / 12, rel=1e-6)
-    assert quarter == pytest.approx(diff_full / 16 + 1 / 12 + 5 / 12, rel=1e-3)
+    assert quarter == pytest.approx(diff_full / 16 + 1 / 12 + 5 / 12, rel=1e-6)  # 2172 px: exactly a quarter
     with pytest.raises(RigTwinError, match="image_width"):
         image_blur_var_px(cam, 0, "bilinear")
 
@@ -69,10 +69,10 @@ def test_texel_blur_cov_frontal_and_tilted():
     for elev, gx in ((90.0, 1.0), (30.0, 4.0)):
         K, rvec, tvec = _camera_over(grid, 32, 32, 0.9, elev, f_px)
         C = texel_blur_cov(var, K, np.zeros(5), rvec, tvec, grid, 32, 32)
-        # perspective across one texel at 0.9 m: 1e-4 relative
-        assert C[0, 0] == pytest.approx((var + BILINEAR_VAR_PX2) / s ** 2 * gx, rel=2e-3)
-        assert C[1, 1] == pytest.approx((var + BILINEAR_VAR_PX2) / s ** 2, rel=2e-3)
-        assert abs(C[0, 1]) < 1e-3 * C[1, 1]
+        # perspective across one forward-differenced texel at 0.9 m: measured 1.9e-4 at 30 deg
+        assert C[0, 0] == pytest.approx((var + BILINEAR_VAR_PX2) / s ** 2 * gx, rel=5e-4)
+        assert C[1, 1] == pytest.approx((var + BILINEAR_VAR_PX2) / s ** 2, rel=5e-4)
+        assert abs(C[0, 1]) < 1e-6 * C[1, 1]  # the tilt is along x: no cross term (measured 0)
     K, rvec, tvec = _camera_over(grid, 32, 32, 0.9, 90.0, f_px)
     with pytest.raises(RigTwinError, match="does not project"):
         texel_blur_cov(var, K, np.zeros(5), rvec, -tvec, grid, 32, 32)  # the plane behind the camera
@@ -101,8 +101,9 @@ def test_deblur_restores_a_blurred_relief_and_bounds_the_gain():
         out = deblur_gaussian(np.tile(row, (32, 1)), np.eye(2) * 4.0, max_gain=4.0)[16]
         A = np.column_stack([np.cos(2 * np.pi * f * cc), np.sin(2 * np.pi * f * cc)])[inner_c]
         gains.append(float(np.hypot(*np.linalg.lstsq(A, out[inner_c], rcond=None)[0])))
-    assert gains[2] == pytest.approx(4.0 * (1 + 1 / 64), rel=0.02)
-    assert max(gains) <= 4.0 * (1 + 1 / 64) * 1.02 and gains[-1] < 1.0
+    # measured 4.0619 against 4.0625: the fit over a finite inner part, 2e-3 for its leakage
+    assert gains[2] == pytest.approx(4.0 * (1 + 1 / 64), rel=2e-3)
+    assert max(gains) <= 4.0 * (1 + 1 / 64) * 1.002 and gains[-1] < 1.0
     with pytest.raises(RigTwinError, match="max_gain"):
         deblur_gaussian(b, np.eye(2), max_gain=0.5)
     with pytest.raises(RigTwinError, match="finite"):
@@ -142,7 +143,7 @@ def test_refinement_with_the_textures_blur_recovers_more_relief(tmp_path):
     plain, _ = refine_btf_height(tmp_path, {"configurations": recs}, h0, grid)
     sharp, info = refine_btf_height(tmp_path, {"configurations": recs}, h0, grid, blur=blur)
     cov = np.asarray(info["windows"][0]["deblur_cov_texel2"])
-    assert cov == pytest.approx(np.eye(2), abs=2e-3)
+    assert cov == pytest.approx(np.eye(2), abs=1e-6)  # frontal, the centre texel: exact (rounded to 1e-6)
     inner = (slice(6, -6), slice(6, -6))
     e_plain = np.sqrt(np.mean((plain - h)[inner] ** 2))
     e_sharp = np.sqrt(np.mean((sharp - h)[inner] ** 2))
