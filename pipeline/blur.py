@@ -100,8 +100,8 @@ def deblur_gaussian(a, cov, max_gain: float) -> np.ndarray:
     """``a`` (ny, nx; finite) with the Gaussian blur of covariance ``cov`` (2 x 2, texel^2, axes
     columns, rows) divided out: spectrum x H / (H^2 + eps), H = exp(-2 pi^2 f^T cov f), the
     Wiener regulariser eps = 1 / (4 max_gain^2) and (1 + eps) keeping the mean: the gain peaks at
-    about ``max_gain``. Reflect-padded by half the map on each
-    side (no wrap-around from the opposite edge)."""
+    about ``max_gain``. Reflect-padded by half the map on each side (no wrap-around from the
+    opposite edge)."""
     a = np.asarray(a, float)
     if a.ndim != 2 or not np.all(np.isfinite(a)):
         raise RigTwinError(f"deblur_gaussian: expected a finite 2-D map, got shape {a.shape}")

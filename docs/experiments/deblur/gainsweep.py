@@ -3,21 +3,18 @@ the BTF's final textures, the slopes deblurred with deblur_max_gain in GAINS (0:
 Run from the repository root: PYTHONPATH=. .venv/bin/python docs/experiments/deblur/gainsweep.py BTF_DIR 0,2,4,8"""
 import sys, json, numpy as np
 from pathlib import Path
-from pipeline.btf_io import read_exr, read_stereo_height
+from pipeline.btf_io import read_stereo_height
 from pipeline.evaluate import true_height_map
 from pipeline.grid import TexelGrid
 from pipeline.photometric import refine_btf_height
-from pipeline.blur import image_blur_var_px
+from pipeline.blur import btf_blur
 from twin.planner.rig import load_rig
 btf = Path(sys.argv[1]); man = json.loads((btf / "manifest.json").read_text())
 gains = [float(g) for g in sys.argv[2].split(",")]
 grid = TexelGrid.from_dict(man["grid"])
 ht, _ = true_height_map(Path(man["session"]["dir"]) / "truth", grid)
-h0 = read_exr(btf / "height_stereo.exr") if (btf / "height_stereo.exr").exists() else read_exr(btf / "height.exr")
-rig = load_rig(man["session"]["rig"]["path"])
-ii = man["calibration"]["intrinsics"]
-blur = {"var_px": image_blur_var_px(rig.camera, man["session"]["image_size"][0], man["options"]["demosaic"]),
-        "K": np.array(ii["K"]), "dist": np.array(ii["dist"])}
+h0 = read_stereo_height(btf)
+blur = btf_blur(man, load_rig(man["session"]["rig"]["path"]).camera)  # as the process stage builds it
 for g in gains:
     h1, info = refine_btf_height(btf, man, h0, grid, blur=blur if g > 0 else None, deblur_max_gain=max(g, 1))
     out = []

@@ -2,18 +2,17 @@
 weights: RMS, correlation and gain against the truth. Run: PYTHONPATH=. .venv/bin/python docs/experiments/deblur/shantung.py BTF_DIR"""
 import sys, json, numpy as np
 from pathlib import Path
-from pipeline.btf_io import read_exr
+from pipeline.btf_io import read_stereo_height
 from pipeline.evaluate import true_height_map
 from pipeline.grid import TexelGrid
 from pipeline.photometric import refine_btf_height
-from pipeline.blur import image_blur_var_px
+from pipeline.blur import btf_blur
 from twin.planner.rig import load_rig
 btf = Path(sys.argv[1]); man = json.loads((btf / "manifest.json").read_text())
 grid = TexelGrid.from_dict(man["grid"])
 ht, _ = true_height_map(Path(man["session"]["dir"]) / "truth", grid)
-h0 = read_exr(btf / "height_stereo.exr") if (btf / "height_stereo.exr").exists() else read_exr(btf / "height.exr")
-rig = load_rig(man["session"]["rig"]["path"]); ii = man["calibration"]["intrinsics"]
-blur = {"var_px": image_blur_var_px(rig.camera, man["session"]["image_size"][0], man["options"]["demosaic"]), "K": np.array(ii["K"]), "dist": np.array(ii["dist"])}
+h0 = read_stereo_height(btf)
+blur = btf_blur(man, load_rig(man["session"]["rig"]["path"]).camera)  # as the process stage builds it
 for kw in [dict(), dict(specular_cone_deg=10.0), dict(specular_cone_deg=30.0), dict(trim_sigma=1.5), dict(lam_=0.2), dict(lam_=0.5)]:
     lam = kw.pop("lam_", 0.05)
     h1, info = refine_btf_height(btf, man, h0, grid, blur=blur, max_residual_rel=1.0, lam=lam, **kw)
