@@ -12,6 +12,7 @@ import pytest
 
 from pipeline import btf_io
 from pipeline.btf import dataset as D
+from pipeline.btf.pca import truncated_svd
 from pipeline.btf import interchange as X
 from pipeline.btf import interchange_write as W
 from rigtwin.cli import main
@@ -450,15 +451,18 @@ def test_readme_example_renders_a_fitted_model(tmp_path, monkeypatch, rng):
     assert 0.01 < centre < 3.0, centre
 
 
-def test_randomized_svd_is_near_optimal(rng, monkeypatch):
-    """Above GRAM_MAX the writer's SVD is a randomized range finder: on a rank-12 matrix plus
-    noise its rank-8 error is within 2 % of the exact SVD's (Halko et al. 2011 bound with two
-    power iterations: a few per cent at most for this spectrum)."""
+def test_randomized_svd_is_near_optimal(rng):
+    """Above gram_max the writer's SVD (pca.truncated_svd) is a randomized range finder: on a
+    rank-12 matrix plus noise its rank-8 error is within 2 % of the exact SVD's (Halko et al. 2011
+    bound with two power iterations: a few per cent at most for this spectrum). The exact one is
+    LAPACK's; the Gram path (min side <= gram_max) equals it."""
     B = (rng.normal(size=(300, 12)) * np.logspace(0, -1.5, 12)) @ rng.normal(size=(12, 200))
     B = (B + 1e-3 * rng.normal(size=B.shape)).astype(np.float32)
-    exact = W._svd(B, 8)
-    monkeypatch.setattr(X, "GRAM_MAX", 10)
-    rand = W._svd(B, 8)
-    err = [np.linalg.norm(B - (u * s) @ v.T) for u, s, v in (exact, rand)]
+    u, s, vt = np.linalg.svd(B.astype(np.float64), full_matrices=False)
+    gram, rand = truncated_svd(B, 8), truncated_svd(B, 8, gram_max=10)
+    err = [np.linalg.norm(B - (u * s) @ v.T) for u, s, v in (gram, rand)]
+    exact = float(np.sqrt(np.sum(s[8:] ** 2)))
+    assert np.allclose(gram[1], s[:8], rtol=1e-6) and abs(err[0] - exact) <= 1e-6 * np.linalg.norm(B)
     assert rand[0].shape == (300, 8) and np.allclose(rand[0].T @ rand[0], np.eye(8), atol=1e-6)
-    assert err[1] <= 1.02 * err[0], err
+    assert not np.array_equal(rand[1], gram[1])  # the randomized path ran, not the Gram one
+    assert err[1] <= 1.02 * exact, (err, exact)

@@ -56,7 +56,6 @@ FORMATS = ("ubo2014", "ubo2003", "atrium", "utia")
 RESAMPLE_METHOD = "barycentric"  # pipeline.btf.interpolate.pair_weights, two levels (views, then lights)
 DFMF_EPS = 1e-5  # the DFMF transform's offset (btf-extractor's drr_eps)
 DFMF_COMPONENTS = 101  # UBO2014's own (thesis 4.4: "pre-compressed using PCA with 101 coefficients")
-GRAM_MAX = 1024  # the exact Gram SVD up to this side: 4096 texels x 22801 configurations cost 0.77 TFLOP per channel that way, 0.11 randomized
 DFMF_MIN_Y = 1e-3  # U / Y and V / Y divide by max(Y, this): a black texel's chroma ratio is 0, not 1e5
 YUV_TO_RGB = np.array([[1.0, 0.0, 1.13983], [1.0, -0.39465, -0.5806], [1.0, 2.03211, 0.0]])
 RGB_TO_YUV = np.linalg.inv(YUV_TO_RGB)

@@ -20,47 +20,8 @@ from twin import fileio
 from twin.errors import RigTwinError
 from . import dataset as D
 from . import interpolate as I
-from .interchange import DFMF_COMPONENTS, FORMATS, GRAM_MAX, ImageArchive, ImageFolder, RESAMPLE_METHOD, SIDECAR, Ubo2014File, dfmf_forward, dfmf_inverse, grid_151, grid_81, grid_configurations, linear_to_srgb, resample, theta_phi, ubo_name
-
-
-def _svd(B, k, seed=0):
-    """Rank-k SVD (U (P, k), s (k,), V (T, k)) of B (P, T) float32: the Gram matrix of the
-    smaller side when it is at most GRAM_MAX (k cut to the numerical rank), else a randomized
-    range finder (k + 16 columns, two power iterations; Halko et al. 2011)."""
-    P, T = B.shape
-    k = max(1, min(k, P, T))
-    if min(P, T) <= GRAM_MAX:
-        if P <= T:
-            G = np.zeros((P, P))
-            for t0 in range(0, T, 16384):
-                b = B[:, t0:t0 + 16384].astype(np.float64)
-                G += b @ b.T
-            w, U = np.linalg.eigh(G)
-            o = np.argsort(w)[::-1][:k]
-            s = np.sqrt(np.clip(w[o], 0, None))
-            U = U[:, o]
-            V = (B.T.astype(np.float64) @ U) / np.maximum(s, 1e-30)
-        else:
-            G = np.zeros((T, T))
-            for p0 in range(0, P, 4096):
-                b = B[p0:p0 + 4096].astype(np.float64)
-                G += b.T @ b
-            w, V = np.linalg.eigh(G)
-            o = np.argsort(w)[::-1][:k]
-            s = np.sqrt(np.clip(w[o], 0, None))
-            V = V[:, o]
-            U = np.concatenate([B[p0:p0 + 4096].astype(np.float64) @ V for p0 in range(0, P, 4096)]) / np.maximum(s, 1e-30)
-        keep = max(1, int(np.sum(s > s[0] * 1e-6)))  # components beyond the numerical rank carry noise only
-        return U[:, :keep], s[:keep], V[:, :keep]
-    rng = np.random.default_rng([seed, 36])
-    Y = B @ rng.standard_normal((T, k + 16)).astype(np.float32)
-    for _ in range(2):
-        Q = np.linalg.qr(Y)[0].astype(np.float32)
-        Z = np.linalg.qr(B.T @ Q)[0].astype(np.float32)
-        Y = B @ Z
-    Q = np.linalg.qr(Y.astype(np.float64))[0]
-    ub, s, vt = np.linalg.svd((Q.T.astype(np.float32) @ B).astype(np.float64), full_matrices=False)
-    return (Q @ ub)[:, :k], s[:k], vt[:k].T
+from .pca import truncated_svd
+from .interchange import DFMF_COMPONENTS, FORMATS, ImageArchive, ImageFolder, RESAMPLE_METHOD, SIDECAR, Ubo2014File, dfmf_forward, dfmf_inverse, grid_151, grid_81, grid_configurations, linear_to_srgb, resample, theta_phi, ubo_name
 
 
 def _header(version_xml: str, ppmm: float, channels=("Y", "U", "V")) -> bytes:
@@ -96,7 +57,7 @@ def write_ubo2014(data: D.BTFData, out, *, grid=None, components: int = DFMF_COM
     chans = []
     for c in range(3):
         B = C[..., c]
-        Ub, s, V = _svd(B, components, seed)
+        Ub, s, V = truncated_svd(B, components, seed)
         U = W @ Ub if not ident else Ub
         if not ident:  # re-orthonormalise the resampled left factor, then a k x k SVD: still an SVD
             Q, R = np.linalg.qr(U)
