@@ -137,21 +137,50 @@ class Whitening:
         return (np.exp(y * s[:, None] + m[:, None]) - self.eps).astype(np.float32)
 
 
+BLOCK = 1 << 22  # values per block of the blockwise passes below (16 MB of float32): a 64 x 64 x 22801 BTF is 1.1 GB
+WHOLE_MAX = 1 << 26  # fit_whitening's whole-array pass up to this many values (two 256 MB float32 temporaries)
+
+
+def config_blocks(n_configurations: int, n_texels: int):
+    """Slices of configurations of about BLOCK values (x 3 channels) each."""
+    step = max(1, BLOCK // max(1, 3 * n_texels))
+    return [slice(p0, min(n_configurations, p0 + step)) for p0 in range(0, n_configurations, step)]
+
+
 def fit_whitening(values, eps: float = LOG_EPS) -> Whitening:
-    """Statistics from ``values`` (P, T, 3): the angles given are the angles the model sees."""
-    lg = np.log(np.maximum(values, 0) + eps)
-    mean = lg.mean(axis=(0, 2))
-    std = np.maximum(lg.std(axis=(0, 2)), 1e-3)  # a constant ABRDF: any scale reproduces it
+    """Statistics from ``values`` (P, T, 3): the angles given are the angles the model sees.
+    Above WHOLE_MAX values two passes by blocks of configurations (float64 sums, no full-size
+    temporary); up to it numpy's whole-array float32 reduction, as every fit before (a neural
+    fit's outcome moves with the last bit of its inputs: the nested 60-view study fit went from
+    0.030 to 0.064 when the float64 sums changed the whitening by 1e-7)."""
+    P, T = values.shape[:2]
+    if values.size <= WHOLE_MAX:
+        lg = np.log(np.maximum(values, 0) + eps)
+        return Whitening(lg.mean(axis=(0, 2)).astype(np.float32),
+                         np.maximum(lg.std(axis=(0, 2)), 1e-3).astype(np.float32), eps)
+    blocks = config_blocks(P, T)
+    n = 3 * P
+    mean = sum(np.log(np.maximum(values[b], 0) + eps).sum(axis=(0, 2), dtype=np.float64) for b in blocks) / n
+    var = sum((((np.log(np.maximum(values[b], 0) + eps) - mean[:, None]) ** 2).sum(axis=(0, 2)) for b in blocks)) / n
+    std = np.maximum(np.sqrt(var), 1e-3)  # a constant ABRDF: any scale reproduces it
     return Whitening(mean.astype(np.float32), std.astype(np.float32), eps)
 
 
 def preprocess(values, whitening: Whitening) -> np.ndarray:
-    """(P, T, 3) reflectance -> (P, T, 3) log-whitened values."""
-    return np.stack([whitening.forward(values[p]) for p in range(len(values))]) if len(values) else values
+    """(P, T, 3) reflectance -> (P, T, 3) log-whitened values (float32, written by blocks)."""
+    out = np.empty(values.shape, np.float32)
+    m, s = whitening.mean[None, :, None], whitening.std[None, :, None]
+    for b in config_blocks(*values.shape[:2]):
+        out[b] = (np.log(np.maximum(values[b], 0) + whitening.eps) - m) / s
+    return out
 
 
 def postprocess(y, whitening: Whitening) -> np.ndarray:
-    return np.stack([whitening.inverse(y[p]) for p in range(len(y))]) if len(y) else y
+    out = np.empty(y.shape, np.float32)
+    m, s = whitening.mean[None, :, None], whitening.std[None, :, None]
+    for b in config_blocks(*y.shape[:2]):
+        out[b] = np.exp(y[b] * s + m) - whitening.eps
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

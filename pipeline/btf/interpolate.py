@@ -278,5 +278,9 @@ def pair_weights(sample_light, sample_view, query_light, query_view, method: str
 def interpolate(values, W) -> np.ndarray:
     """values (P, ...) at the sampled configurations -> (Q, ...) at the queries of W."""
     v = np.asarray(values)
-    out = W @ v.reshape(len(v), -1).astype(np.float64)
-    return out.reshape((W.shape[0],) + v.shape[1:]).astype(np.float32)
+    flat = v.reshape(len(v), -1)
+    out = np.empty((W.shape[0], flat.shape[1]), np.float32)
+    step = max(1, (1 << 22) // max(1, len(v)))  # columns per block: float64 inside, 32 MB a block
+    for c0 in range(0, flat.shape[1], step):
+        out[:, c0:c0 + step] = W @ flat[:, c0:c0 + step].astype(np.float64)
+    return out.reshape((W.shape[0],) + v.shape[1:])
