@@ -170,6 +170,14 @@ class NeuralConfig:
     last state)"""
     monitor_every: int = 250
     """steps between monitor evaluations"""
+    encoder_configurations: int = 2280
+    """the encoder's input: at most this many of the training configurations, evenly spaced in
+    the sorted order (``encoder_order``; 0: all). Every protocol of the twin stays under it
+    (thesis 1489, nested 3569); a UBO2014 file's 18241 training configurations would make every
+    step's convolutions 12x those of the thesis's 1508 (0.69 s a step measured against 0.02 at
+    4096). Thesis 5.3: the encoding is stable from 10 % of UBO2014's angles (2280 of 22801)"""
+    monitor_configurations: int = 4096
+    """the monitor's configurations: at most this many of the fitted ones (seeded; 0: all)"""
 
     def loss_configurations(self, n_configurations: int, n_texels: int) -> int:
         """Configurations per texel in each step's loss (``loss_angles``, scaled up when the
@@ -179,12 +187,23 @@ class NeuralConfig:
         return min(n_configurations, self.loss_angles * self.batch // max(1, min(self.batch, n_texels)))
 
 
+def encoder_order(light, view, limit: int = 0) -> np.ndarray:
+    """The encoder's input configurations: ``abrdf_order``'s permutation, thinned to ``limit``
+    evenly spaced entries of it when longer (0: all)."""
+    order = abrdf_order(light, view)
+    if limit and len(order) > limit:
+        order = order[np.round(np.linspace(0, len(order) - 1, limit)).astype(int)]
+    return order
+
+
 class NeuralBTF:
     """Encoder + decoder trained on one material; ``latents`` (T, k) after ``encode``."""
 
     def __init__(self, n_angles: int, config: NeuralConfig):
         self.config = config
-        self.encoder = make_conv_encoder(n_angles, config.latent, config.channels, norm=config.norm)
+        lim = config.encoder_configurations
+        self.encoder = make_conv_encoder(min(n_angles, lim) if lim else n_angles, config.latent, config.channels,
+                                         norm=config.norm)
         self.decoder = make_decoder(config.latent, config.width, config.hidden, config.half_vector)
         self.n_angles = n_angles
         self.order = None  # permutation of the training configurations for the encoder
@@ -213,7 +232,7 @@ class NeuralBTF:
         if whitening is not None:
             w_mean = torch.from_numpy(np.asarray(whitening.mean, np.float32))
             w_std = torch.from_numpy(np.asarray(whitening.std, np.float32))
-        self.order = abrdf_order(light, view)
+        self.order = encoder_order(light, view, c.encoder_configurations)
         dirs = torch.from_numpy(stereo_pairs(light, view))
         rng = np.random.default_rng([seed, 3])
         params = list(self.encoder.parameters()) + list(self.decoder.parameters())
@@ -226,10 +245,10 @@ class NeuralBTF:
             sched = None
         else:
             raise RigTwinError(f"unknown optimizer {c.optimizer!r} (expected adam or sgd)")
-        # the whole training set as torch tensors once (float32): the loop indexes them, no numpy
-        # gathers or copies per step. Yt (T, P, 3) for targets, Xe (T, 3, P) the encoder's sorted input
-        Yt = torch.from_numpy(np.ascontiguousarray(np.transpose(y, (1, 0, 2)), dtype=np.float32))
-        Xe = Yt[:, torch.from_numpy(self.order)].permute(0, 2, 1).contiguous()
+        # the training set as torch tensors once (float32): the loop indexes them, no numpy gathers
+        # per step. Yt (P, T, 3) y itself (no copy) for targets, Xe (T, 3, P_enc) the encoder's sorted input
+        Yt = torch.from_numpy(np.asarray(y, np.float32))
+        Xe = torch.from_numpy(np.ascontiguousarray(np.transpose(y[self.order], (1, 2, 0))))
         k = c.latent
         first = 1 if c.half_vector else 0  # the half-vector layer: its columns computed once here
         lin0, rest = self.decoder[first], self.decoder[first + 1:]
@@ -252,7 +271,8 @@ class NeuralBTF:
                 b = torch.from_numpy(texels[rng.choice(len(texels), size=min(c.batch, len(texels)), replace=False)])
                 z = self.encoder(Xe[b])  # (B, k)
                 ang = torch.arange(P) if n_ang >= P else torch.from_numpy(np.sort(rng.choice(P, n_ang, replace=False)))
-                target = Yt[b][:, ang]  # (B, S, 3)
+                # (B, S, 3), contiguous as the loss has always had it (its reductions' order: the same bits)
+                target = Yt[ang[:, None], b[None, :]].permute(1, 0, 2).contiguous()
                 # first layer split into its latent and direction columns: (B, 1, w) + (1, S, w), the
                 # same function as decoder(cat(z, dirs)) without building the (B, S, k + 4) input
                 h = (z @ lin0.weight[:, :k].T)[:, None, :] + (dirs_in[ang] @ lin0.weight[:, k:].T + lin0.bias)[None]
@@ -325,7 +345,7 @@ class NeuralBTF:
         latents it gave these texels, carry over; a fresh last layer would hand the decoder
         random latents (issue 25)."""
         torch = torch_module()
-        self.order = abrdf_order(light, view)
+        self.order = encoder_order(light, view, self.config.encoder_configurations)
         with torch.no_grad():
             feats = self.encoder[:-1](self._enc_input(y, np.arange(y.shape[1]))).double()  # (T, D)
             z = torch.from_numpy(np.asarray(latents, np.float64))
@@ -377,15 +397,19 @@ class _Monitor:
     must beat). Only the fitted configurations: the held-out ones stay unseen."""
 
     def __init__(self, net, y, Xe, dirs, texels, whitening, seed, c):
-        T = y.shape[1]
-        self.net, self.dirs, self.whitening = net, dirs, whitening
+        P, T = y.shape[:2]
+        self.net, self.whitening = net, whitening
         self.texels = np.sort(np.random.default_rng([seed, 4]).choice(T, min(c.monitor_texels, T), replace=False))
+        lim = c.monitor_configurations
+        self.configs = (np.sort(np.random.default_rng([seed, 5]).choice(P, lim, replace=False)) if lim and P > lim
+                        else np.arange(P))
+        self.dirs = dirs[torch_index(self.configs)] if len(self.configs) < P else dirs
         self.x = Xe[torch_index(self.texels)]
         self.unit = "reflectance" if whitening is not None else "preprocessed"
-        self.y = self._out(y[:, self.texels])
-        pca = fit_pca(y[:, texels], min(c.latent, len(texels), 3 * y.shape[0]))
+        self.y = self._out(y[np.ix_(self.configs, self.texels)])
+        pca = fit_pca(y[:, texels], min(c.latent, len(texels), 3 * P))
         pca.coeffs = project_pca(pca, y[:, self.texels])
-        self.pca_rms = self._rms(pca.reconstruct())
+        self.pca_rms = self._rms(pca.reconstruct(configs=self.configs))
 
     def _out(self, yy):
         if self.whitening is None:
