@@ -88,11 +88,11 @@ def main():
     m = json.loads((out / "model" / "metrics.json").read_text())
     res = {"file": str(f), "texels": args.texels, "configurations": m["data"]["n_configurations"],
            "fit_wall_s": wall, "fit_cpu_s": cpu, "load_average_1min": __import__("os").getloadavg()[0],
-           "fit_peak_rss_gb": peak_gb, "neural8_rms": m["rms"],
+           "fit_peak_rss_gib": peak_gb, "neural8_rms": m["rms"],
            "pca8_rms": m["baselines"]["pca8"]["rms"], "neural8_heldout": m.get("rms_heldout_angles"),
            "pca8_heldout": m["baselines"]["pca8"].get("rms_heldout_angles"), "command": " ".join(cmd)}
     (out / "bench.json").write_text(json.dumps(res, indent=1))
-    print(f"rigtwin fit: {wall:.0f} s wall ({cpu:.0f} s CPU, load average {res['load_average_1min']:.1f}), peak memory {peak_gb:.2f} GB; neural(8) rms {res['neural8_rms']:.4f} vs "
+    print(f"rigtwin fit: {wall:.0f} s wall ({cpu:.0f} s CPU, load average {res['load_average_1min']:.1f}), peak memory {peak_gb:.2f} GiB; neural(8) rms {res['neural8_rms']:.4f} vs "
           f"PCA(8) {res['pca8_rms']:.4f}; held-out {res['neural8_heldout']:.4f} vs {res['pca8_heldout']:.4f}")
 
 

@@ -129,8 +129,10 @@ def _run(args) -> int:
         cfg["loss"] = args.loss
     m = fit_btf(data, args.model, args.latent, seed=args.seed, heldout=args.heldout,
                 train_crop=args.train_crop or None, config=cfg, pretrained=args.pretrained, out_dir=args.out, progress=not args.no_progress and sys.stderr.isatty(),
-                refine_steps=args.refine_steps, density_reference=reference, threads=args.threads or None)
-    print(f"{args.model}({m['latent']}) on {data.name} ({data.n_angles} configurations, {data.shape[0]}x{data.shape[1]} "
+                refine_steps=args.refine_steps, density_reference=reference, threads=args.threads or None,
+                consume=True)  # data is the training set after this (one copy of the values less)
+    d = m["data"]
+    print(f"{args.model}({m['latent']}) on {d['name']} ({d['n_configurations']} configurations, {d['shape'][0]}x{d['shape'][1]} "
           f"texels): rms {m['rms']:.4f}, held-out angles {m.get('rms_heldout_angles', float('nan')):.4f}, "
           f"1:{m['compression_ratio']:.1f}, {m['n_coefficients']} coefficients, trained in {m['train_time_s']:.1f} s")
     for k, b in m["baselines"].items():

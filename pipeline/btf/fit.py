@@ -30,7 +30,50 @@ INTERPOLATIONS = ("nearest", "lumigraph", "barycentric", "natural")
 
 
 def rms(a, b) -> float:
-    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - b) ** 2)))
+    """RMS of a - b; by blocks of a's first axis in float64 where the shapes agree (a 64 x 64 x
+    22801 BTF's float64 difference alone would be 2.2 GB)."""
+    a = np.asarray(a)
+    if np.shape(b) != a.shape or a.ndim == 0 or not a.size:
+        return float(np.sqrt(np.mean((a.astype(np.float64) - b) ** 2)))
+    step = max(1, D.BLOCK // max(1, a[0].size))
+    tot = sum(float(np.sum((a[i:i + step].astype(np.float64) - b[i:i + step]) ** 2)) for i in range(0, len(a), step))
+    return float(np.sqrt(tot / a.size))
+
+
+class _Errors:
+    """Sums of squared errors of several figures over blocks of configurations: ``add(name,
+    prediction, truth)`` per block, ``rms(name)`` at the end (what ``rms`` gives on the whole)."""
+
+    def __init__(self):
+        self.sums, self.counts = {}, {}
+
+    def add(self, name, pred, truth):
+        self.sums[name] = self.sums.get(name, 0.0) + float(np.sum((np.asarray(pred, np.float64) - truth) ** 2))
+        self.counts[name] = self.counts.get(name, 0) + int(np.size(pred))
+
+    def rms(self, name) -> float:
+        return float(np.sqrt(self.sums[name] / self.counts[name]))
+
+
+def _blocks(values):
+    """Blocks of configurations (dataset.config_blocks) of a (P, T, 3) array."""
+    return D.config_blocks(values.shape[0], values.shape[1])
+
+
+def split_configurations(data: D.BTFData, train_idx, test_idx, consume: bool = False):
+    """(train, test) BTFData of sorted configuration indices. ``consume``: data's own values
+    become the training set's (moved up in place, its held-out rows copied out first: one copy
+    of the held-out configurations instead of one of everything; data is then the training
+    set), where its values are writable; otherwise both are copies."""
+    v = data.values
+    if not (consume and isinstance(v, np.ndarray) and v.flags.writeable and v.flags.c_contiguous):
+        return data.angles(train_idx), data.angles(test_idx)
+    test = data.angles(test_idx)
+    for i, src in enumerate(np.asarray(train_idx)):  # ascending: a row is read before it is overwritten
+        if src != i:
+            v[i] = v[src]
+    data.values, data.light, data.view = v[:len(train_idx)], data.light[train_idx], data.view[train_idx]
+    return data, test
 
 
 def error_by_view(rec, truth, view, edges_deg=(0, 15, 30, 45, 60, 75, 90), top: float = 0.1) -> dict:
@@ -49,19 +92,43 @@ def error_by_view(rec, truth, view, edges_deg=(0, 15, 30, 45, 60, 75, 90), top: 
     return {"bands": bands, "top": top, "top_share": float(np.sort(e2)[::-1][:k].sum() / max(e2.sum(), 1e-300))}
 
 
-def _pca_entry(y_train, wh, train, test, W, k, crop):
+def _pca_models(y, crop, ks):
+    """PCA(k) for every k of ``ks`` from one SVD of the training texels (pca.fit_pca at the largest
+    k, cut: the same numbers as a fit at each k), coefficients of all texels projected once."""
     t0, c0 = time.perf_counter(), time.process_time()
-    m = PC.fit_pca(y_train[:, crop], k)
-    m.coeffs = PC.project_pca(m, y_train)
+    top = PC.fit_pca(y[:, crop], max(ks))
+    coeffs = PC.project_pca(top, y)
     dt, dc = time.perf_counter() - t0, time.process_time() - c0
-    sizes = PC.pca_sizes(k, train.n_angles, train.n_texels)
-    e = {"rms": rms(D.postprocess(m.reconstruct(), wh), train.values),
-         "rms_preprocessed": rms(m.reconstruct(), y_train),
+    return {k: (PC.PCAModel(top.basis[:k], coeffs[:, :k], top.singular_values), dt, dc) for k in ks}
+
+
+def _pca_entry(fitted, y_train, wh, train, test, W):
+    m, dt, dc = fitted
+    sizes = PC.pca_sizes(m.k, train.n_angles, train.n_texels)
+    err = _Errors()
+    for b in _blocks(y_train):
+        rec = m.reconstruct(configs=b)
+        err.add("rms", D.postprocess(rec, wh), train.values[b])
+        err.add("rms_preprocessed", rec, y_train[b])
+    e = {"rms": err.rms("rms"), "rms_preprocessed": err.rms("rms_preprocessed"),
          "n_coefficients": sizes["total"], "compression_ratio": sizes["compression_ratio"], "sizes": sizes,
          "train_time_s": dt, "cpu_time_s": dc}
     if W is not None:
-        e["rms_heldout_angles"] = rms(D.postprocess(m.at(W), wh), test.values)
+        e["rms_heldout_angles"] = _rms_at(lambda w: D.postprocess(m.at(w), wh), W, test.values)
     return m, e
+
+
+def _rms_blocks(predict, truth) -> float:
+    """RMS of ``predict(block)`` against truth[block] over blocks of configurations."""
+    err = _Errors()
+    for b in _blocks(truth):
+        err.add("e", predict(b), truth[b])
+    return err.rms("e")
+
+
+def _rms_at(predict, W, truth) -> float:
+    """RMS of ``predict(W[rows])`` against truth[rows] over blocks of W's rows (queries)."""
+    return _rms_blocks(lambda b: predict(W[b]), truth)
 
 
 def _linear_pca_entry(train, test, W, k, crop):
@@ -70,17 +137,21 @@ def _linear_pca_entry(train, test, W, k, crop):
     a model is trained on a reflectance-weighted loss."""
     m = PC.fit_pca(train.values[:, crop], k)
     m.coeffs = PC.project_pca(m, train.values)
-    e = {"rms": rms(m.reconstruct(), train.values), "n_coefficients": PC.pca_sizes(k, train.n_angles, train.n_texels)["total"],
+    err = _Errors()
+    for b in _blocks(train.values):
+        err.add("rms", m.reconstruct(configs=b), train.values[b])
+    e = {"rms": err.rms("rms"), "n_coefficients": PC.pca_sizes(k, train.n_angles, train.n_texels)["total"],
          "note": "PCA of the reflectance (no log transform, no whitening)"}
     if W is not None:
-        e["rms_heldout_angles"] = rms(m.at(W), test.values)
+        e["rms_heldout_angles"] = _rms_at(m.at, W, test.values)
     return e
 
 
 def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: int = 0, heldout: float = 0.2,
             train_crop: int | None = 32, config: dict | None = None, pretrained=None, out_dir=None,
             progress: bool = False, baselines=("pca8", "pca16", "pca32", "linear_pca8") + INTERPOLATIONS,
-            refine_steps: int = 0, density_reference=None, threads: int | None = DEFAULT_THREADS) -> dict:
+            refine_steps: int = 0, density_reference=None, threads: int | None = DEFAULT_THREADS,
+            consume: bool = False) -> dict:
     """Fit ``model`` on ``data`` and return the metrics (written to out_dir/metrics.json with the
     exported model when out_dir is given). Held-out: a seeded ``heldout`` fraction of the
     configurations, never seen by the fit. Training texels: the centred ``train_crop`` square
@@ -91,7 +162,10 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
     those configurations (``unified.density_weights``). ``threads``: torch threads of the neural
     or unified fit (pipeline.torch_state.DEFAULT_THREADS, None: as the caller's torch has it,
     torch's default all cores; the same seed and thread count give the same metrics); torch's
-    global state is as it was on return (pipeline.torch_state.deterministic)."""
+    global state is as it was on return (pipeline.torch_state.deterministic). ``consume``: the
+    caller gives data up (``split_configurations``: data becomes the training set, one copy of
+    the values less; ``rigtwin fit`` on a file of 22801 configurations). The errors are summed by
+    blocks of configurations: no full-size reconstruction is held."""
     if model not in MODELS:
         raise RigTwinError(f"unknown model {model!r} (expected one of: {', '.join(MODELS)})")
     if latent < 1:
@@ -102,15 +176,21 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
         raise RigTwinError(f"{data.name}: a neural fit needs at least {need} configurations ({N.POOL} to train on "
                            f"after holding out {heldout:.0%}), got {data.n_angles} ({len(tr_idx)} to train on); "
                            "capture more, or fit --model pca")
-    train, test = data.angles(tr_idx), data.angles(te_idx)
-    wh = D.fit_whitening(train.values)
-    y = D.preprocess(train.values, wh)
-    crop = D.crop_texels(data.shape, train_crop)[0] if train_crop else np.arange(data.n_texels)
-    W = I.pair_weights(train.light, train.view, test.light, test.view, "barycentric") if len(te_idx) else None
     metrics = {"model": model, "latent": latent, "seed": seed, "data": {
         "name": data.name, "source": data.source, "n_configurations": data.n_angles, "shape": list(data.shape),
-        "n_train_configurations": int(len(tr_idx)), "n_heldout_configurations": int(len(te_idx)),
-        "n_train_texels": int(len(crop)), "log_eps": wh.eps}}
+        "n_train_configurations": int(len(tr_idx)), "n_heldout_configurations": int(len(te_idx))}}
+    shape, n_texels, source = data.shape, data.n_texels, data.source
+    train, test = split_configurations(data, tr_idx, te_idx, consume)
+    del data  # consumed: it is the training set now
+    wh = D.fit_whitening(train.values)
+    y = D.preprocess(train.values, wh)
+    crop = D.crop_texels(shape, train_crop)[0] if train_crop else np.arange(n_texels)
+    W = I.pair_weights(train.light, train.view, test.light, test.view, "barycentric") if len(te_idx) else None
+    metrics["data"].update({"n_train_texels": int(len(crop)), "log_eps": wh.eps})
+    k_max = min(len(crop), 3 * train.n_angles)
+    ks = sorted({int(b[3:]) for b in baselines if b.startswith("pca") and int(b[3:]) <= k_max}
+                | ({latent} if model == "pca" else set()))
+    pcas = _pca_models(y, crop, ks) if ks else {}
     base = {}
     for b in baselines:
         if b.startswith("linear_pca"):
@@ -119,17 +199,17 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
                 base[b] = _linear_pca_entry(train, test, W, k, crop)
         elif b.startswith("pca"):
             k = int(b[3:])
-            if k <= min(len(crop), 3 * train.n_angles):
-                base[b] = _pca_entry(y, wh, train, test, W, k, crop)[1]
+            if k in pcas:
+                base[b] = _pca_entry(pcas[k], y, wh, train, test, W)[1]
         elif len(te_idx):
             Wb = W if b == "barycentric" else I.pair_weights(train.light, train.view, test.light, test.view, b)
-            base[f"interp_{b}"] = {"rms_heldout_angles": rms(I.interpolate(train.values, Wb), test.values),
+            base[f"interp_{b}"] = {"rms_heldout_angles": _rms_at(lambda w: I.interpolate(train.values, w), Wb, test.values),
                                    "note": "the sampled BTF interpolated, no compression"}
     metrics["baselines"] = base
 
     torch_model = None
     if model == "pca":
-        m, e = _pca_entry(y, wh, train, test, W, latent, crop)
+        m, e = _pca_entry(pcas[latent], y, wh, train, test, W)
         metrics.update(e)
         art = {"kind": "pca", "pca": m}
     elif model == "neural":
@@ -138,9 +218,17 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
             net = N.NeuralBTF(train.n_angles, cfg)
             info = net.fit(y, train.light, train.view, crop, seed=seed, progress=progress, whitening=wh)
             z = net.encode(y)
-            yr = net.decode(z, train.light, train.view)
+            texel_rest = np.setdiff1d(np.arange(n_texels), crop)
+            err = _Errors()
+            for b in _blocks(y):
+                yr = net.decode(z, train.light[b], train.view[b])
+                rec = D.postprocess(yr, wh)
+                err.add("rms", rec, train.values[b])
+                err.add("rms_preprocessed", yr, y[b])
+                if len(texel_rest):
+                    err.add("rest", rec[:, texel_rest], train.values[b][:, texel_rest])
             sizes = N.neural_sizes(latent, train.n_angles, train.n_texels, cfg.width, cfg.hidden, cfg.half_vector)
-            metrics.update({"rms": rms(D.postprocess(yr, wh), train.values), "rms_preprocessed": rms(yr, y),
+            metrics.update({"rms": err.rms("rms"), "rms_preprocessed": err.rms("rms_preprocessed"),
                             "n_coefficients": sizes["total"], "compression_ratio": sizes["compression_ratio"],
                             "sizes": sizes, "train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"],
                             "final_loss": info["loss"], "config": asdict(cfg), "samples_per_s": info["samples_per_s"],
@@ -148,11 +236,10 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
             if "monitor" in info:
                 metrics["monitor"] = info["monitor"]
             if len(te_idx):
-                metrics["rms_heldout_angles"] = rms(D.postprocess(net.decode(z, test.light, test.view), wh), test.values)
-            texel_rest = np.setdiff1d(np.arange(data.n_texels), crop)
+                metrics["rms_heldout_angles"] = _rms_blocks(lambda b: D.postprocess(
+                    net.decode(z, test.light[b], test.view[b]), wh), test.values)
             if len(texel_rest):
-                metrics["rms_untrained_texels"] = rms(D.postprocess(yr[:, texel_rest], D.Whitening(
-                    wh.mean[texel_rest], wh.std[texel_rest], wh.eps)), train.values[:, texel_rest])
+                metrics["rms_untrained_texels"] = err.rms("rest")
             torch_model, lat, mu, sd = net.decoder, z, wh.mean, wh.std
             art = {"kind": "neural"}
     else:
@@ -162,7 +249,7 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
                 info = {"train_time_s": 0.0, "cpu_time_s": 0.0, "loss": None, "pretrained": str(pretrained)}
             else:
                 net = U.UnifiedBTF(U.UnifiedConfig(latent=latent, **(config or {})))
-                info = net.fit([train.window(*_crop_window(data.shape, train_crop)) if train_crop else train],
+                info = net.fit([train.window(*_crop_window(shape, train_crop)) if train_crop else train],
                                seed=seed, progress=progress)
             t0 = time.perf_counter()
             z, mu, sd = net.encode(train.values, train.light, train.view, reference=density_reference)
@@ -170,23 +257,26 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
             if density_reference is not None:
                 metrics["density_reference_configurations"] = int(len(density_reference[0]))
             if refine_steps:
-                metrics["rms_unrefined"] = rms(net.reconstruct(z, mu, sd, train.light, train.view), train.values)
+                metrics["rms_unrefined"] = _rms_blocks(lambda b: net.reconstruct(z, mu, sd, train.light[b], train.view[b]),
+                                                       train.values)
                 t0 = time.perf_counter()
                 z, mu, sd = net.encode(train.values, train.light, train.view, refine_steps=refine_steps, seed=seed,
                                        reference=density_reference)
                 metrics.update({"refine_steps": refine_steps, "refine_time_s": time.perf_counter() - t0})
-            rec = net.reconstruct(z, mu, sd, train.light, train.view)
             k = net.config.latent
             sizes = N.neural_sizes(k, train.n_angles, train.n_texels, net.config.width, net.config.hidden,
                                    net.config.half_vector != "none")
-            metrics.update({"latent": k, "rms": rms(rec, train.values), "n_coefficients": sizes["total"],
+            metrics.update({"latent": k, "n_coefficients": sizes["total"],
+                            "rms": _rms_blocks(lambda b: net.reconstruct(z, mu, sd, train.light[b], train.view[b]),
+                                               train.values),
                             "compression_ratio": sizes["compression_ratio"], "sizes": sizes,
                             "train_time_s": info["train_time_s"], "cpu_time_s": info["cpu_time_s"],
                             "encode_time_s": enc_t, "final_loss": info["loss"], "config": asdict(net.config)})
             if "pretrained" in info:
                 metrics["pretrained"] = info["pretrained"]
             if len(te_idx):
-                metrics["rms_heldout_angles"] = rms(net.reconstruct(z, mu, sd, test.light, test.view), test.values)
+                metrics["rms_heldout_angles"] = _rms_blocks(lambda b: net.reconstruct(z, mu, sd, test.light[b], test.view[b]),
+                                                            test.values)
             torch_model, lat = net.decoder, z
             art = {"kind": "unified", "net": net}
     if model != "pca" and f"pca{latent}" in base:
@@ -195,16 +285,16 @@ def fit_btf(data: D.BTFData, model: str = "neural", latent: int = 8, *, seed: in
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         # where the maps lie on the capture's texel grid (a BTF_DIR source): what render-check places them by
-        placement = {k: data.source[k] for k in ("grid", "window_origin") if data.source.get(k) is not None}
+        placement = {k: source[k] for k in ("grid", "window_origin") if source.get(k) is not None}
         if art["kind"] == "pca":
             m = art["pca"]
             with fileio.atomic_path(out / "pca.npz") as tmp:
                 with open(tmp, "wb") as f:
-                    np.savez(f, basis=m.basis, coeffs=m.coeffs.reshape(*data.shape, -1), mean=wh.mean.reshape(data.shape),
-                             std=wh.std.reshape(data.shape), eps=np.float32(wh.eps), light=train.light, view=train.view,
+                    np.savez(f, basis=m.basis, coeffs=m.coeffs.reshape(*shape, -1), mean=wh.mean.reshape(shape),
+                             std=wh.std.reshape(shape), eps=np.float32(wh.eps), light=train.light, view=train.view,
                              placement=np.array(json.dumps(placement)))
         else:
-            export_model(out, torch_model, lat, mu, sd, data.shape,
+            export_model(out, torch_model, lat, mu, sd, shape,
                          {"kind": art["kind"], "eps": wh.eps, **placement, "metrics": {k: metrics.get(k) for k in (
                              "rms", "rms_heldout_angles", "compression_ratio", "n_coefficients")}})
             if art["kind"] == "unified":
