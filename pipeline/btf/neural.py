@@ -85,6 +85,13 @@ def decoder_parameters(latent: int, width: int = DECODER_WIDTH, hidden: int = DE
     return (latent + (6 if half_vector else 4)) * width + width + (hidden - 1) * (width * width + width) + 3 * width + 3
 
 
+DECODE_ROWS = 1 << 12
+"""rows (texel, pair) per decoder pass: small enough for a pass's 106-wide float32 activations to
+stay in cache (benchmarks/decode_rows.py, 4096 texels x 512 pairs, 2 threads of an AMD EPYC:
+1.08 M rows/s at 4096 rows, 0.96 M at 8192, 0.83 M at 16384, 0.60 M at 65536, the earlier default;
+the outputs bitwise equal at every size)"""
+
+
 POOL = 3  # the encoder's max-pool width over the configurations: it needs at least this many
 
 
@@ -368,7 +375,7 @@ class NeuralBTF:
                 out.append(self.encoder(self._enc_input(y, np.arange(t0, min(y.shape[1], t0 + batch)))).numpy())
         return np.concatenate(out).astype(np.float32)
 
-    def decode(self, latents, light, view, batch: int = 1 << 16) -> np.ndarray:
+    def decode(self, latents, light, view, batch: int = DECODE_ROWS) -> np.ndarray:
         """(Q, T, 3) preprocessed values for latents (T, k) at the Q pairs (light, view)."""
         return decode_torch(self.decoder, latents, light, view, batch)
 
@@ -435,20 +442,29 @@ def torch_index(idx):
     return torch_module().from_numpy(np.asarray(idx, np.int64))
 
 
-def decode_torch(decoder, latents, light, view, batch: int = 1 << 16, dirs=None) -> np.ndarray:
-    """All texels x all pairs: (Q, T, 3); ``dirs`` (Q, 4) stereographic pairs instead of light, view."""
+def decode_torch(decoder, latents, light, view, batch: int = DECODE_ROWS, dirs=None) -> np.ndarray:
+    """All texels x all pairs: (Q, T, 3); ``dirs`` (Q, 4) stereographic pairs instead of light, view.
+    Passes of at most ``batch`` rows: whole pairs of all texels when T <= batch, else texel blocks
+    of one pair (each row's value does not depend on the pass it is in)."""
     torch = torch_module()
     lat = torch.from_numpy(np.asarray(latents, np.float32))
     d = dirs if dirs is not None else torch.from_numpy(
         stereo_pairs(np.asarray(light).reshape(-1, 3), np.asarray(view).reshape(-1, 3)))
     T, Q = lat.shape[0], d.shape[0]
     out = np.empty((Q, T, 3), np.float32)
-    per = max(1, batch // T)
     with torch.no_grad():
-        for q0 in range(0, Q, per):
-            dd = d[q0:q0 + per]
-            inp = torch.cat([lat[None].expand(len(dd), -1, -1), dd[:, None, :].expand(-1, T, -1)], -1)
-            out[q0:q0 + len(dd)] = decoder(inp).numpy()
+        if T <= batch:
+            per = max(1, batch // T)
+            for q0 in range(0, Q, per):
+                dd = d[q0:q0 + per]
+                inp = torch.cat([lat[None].expand(len(dd), -1, -1), dd[:, None, :].expand(-1, T, -1)], -1)
+                out[q0:q0 + len(dd)] = decoder(inp).numpy()
+        else:
+            blocks = [(t0, lat[t0:t0 + batch]) for t0 in range(0, T, batch)]
+            for q in range(Q):
+                for t0, lb in blocks:
+                    inp = torch.cat([lb, d[q].expand(len(lb), -1)], -1)
+                    out[q, t0:t0 + len(lb)] = decoder(inp).numpy()
     return out
 
 
