@@ -48,7 +48,8 @@ class _Errors:
         self.sums, self.counts = {}, {}
 
     def add(self, name, pred, truth):
-        self.sums[name] = self.sums.get(name, 0.0) + float(np.sum((np.asarray(pred, np.float64) - truth) ** 2))
+        d = np.subtract(pred, truth, dtype=np.float64).ravel()  # one float64 temporary; its square summed by BLAS
+        self.sums[name] = self.sums.get(name, 0.0) + float(d @ d)
         self.counts[name] = self.counts.get(name, 0) + int(np.size(pred))
 
     def rms(self, name) -> float:

@@ -147,11 +147,17 @@ def _area(poly):
 
 
 def _cell(x, others, box):
-    """Voronoi cell of x against the points ``others`` inside the square box."""
+    """Voronoi cell of x against the points ``others`` inside the square box. The points are taken
+    nearest first and the clipping stops at the first one farther than twice the cell's reach
+    from x: its bisector leaves every point of the cell on x's side (|y - p| >= |p - x| - |y - x|
+    > |y - x|), as it does for every farther point."""
     poly = np.array([[-box, -box], [box, -box], [box, box], [-box, box]], float)
-    for p in others:
-        nrm = p - x
-        poly = _clip(poly, nrm, nrm @ (p + x) / 2)
+    d = np.linalg.norm(others - x, axis=1)
+    for k in np.argsort(d, kind="stable"):
+        if d[k] > 2 * np.sqrt(np.max(np.sum((poly - x) ** 2, axis=1))):
+            break
+        nrm = others[k] - x
+        poly = _clip(poly, nrm, nrm @ (others[k] + x) / 2)
         if len(poly) == 0:
             break
     return poly
