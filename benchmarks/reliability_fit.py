@@ -6,7 +6,9 @@ the registration against height_error / tan(view elevation). Prints the fitted
 HEIGHT_ERROR_FRACTION (height error over relief, samples whose relief exceeds the floor) and
 REGISTRATION_GAIN (least squares through the origin of registration on height_err / tan e, views
 below 60 deg), then, with the constants twin.planner.reliability holds now, each sample's predicted
-reliable_min_elevation_deg against the measured one.
+reliable_min_elevation_deg against the measured one. The functions (scene_relief_texel,
+sample_records, registration_points, fit_registration_gain) are what benchmarks/geometry_holdout.py
+fits its leave-one-session-out folds with.
 
 Run: .venv/bin/python benchmarks/reliability_fit.py EVAL_JSON [EVAL_JSON ...] [--scene S]
 """
@@ -18,43 +20,81 @@ import math
 
 import numpy as np
 
+from pipeline.evaluate import reliable_min_elevation
+from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
+from twin.planner.reliability import predicted_reliable_min_elevation_deg, relief_from_scene
+from twin.planner.rig import DEFAULT_RIG, load_rig
+from twin.simulator.scene import DEFAULT_SCENE, load_scene
+
+MAX_FIT_ELEVATION_DEG = 60.0   # registration points of views below this enter the gain's fit
+
+
+def scene_relief_texel(scene_path=DEFAULT_SCENE) -> dict:
+    """{sample name: RMS relief of the truth over the extract, in texel spacings}."""
+    rig = load_rig(DEFAULT_RIG)
+    spacing = load_physical(DEFAULT_PHYSICAL).texel_spacing
+    return {name: r / spacing for _slot, (name, r) in sorted(relief_from_scene(load_scene(str(scene_path)), rig).items())}
+
+
+def sample_records(ev: dict, relief: dict) -> list:
+    """Per sample of an evaluate JSON: name, relief (texel), height error (texel), the
+    configurations' (view elevation, registration) and the measured reliable elevation
+    (interpolated, with its status and the views' range)."""
+    out = []
+    for s, h_err in zip(ev["samples"], ev["height_rms_texel_per_sample"]):
+        cs = s["by_configuration"]
+        e = [c["view_elevation_deg"] for c in cs]
+        r = [c["registration_rms_texel"] for c in cs]
+        meas, st = reliable_min_elevation(e, r, interpolate=True)
+        out.append({"name": s["name"], "relief": float(relief[s["name"]]), "height_err": float(h_err),
+                    "configs": [(float(a), None if b is None else float(b)) for a, b in zip(e, r)],
+                    "reliable_measured": meas, "reliable_status": st,
+                    "view_min": float(min(e)) if e else None, "view_max": float(max(e)) if e else None})
+    return out
+
+
+def registration_points(samples: list, max_elevation_deg=MAX_FIT_ELEVATION_DEG):
+    """(x, y) arrays: height_err / tan(e) and the registration, views below ``max_elevation_deg``."""
+    rx, ry = [], []
+    for s in samples:
+        for e, r in s["configs"]:
+            if r is not None and e < max_elevation_deg:
+                rx.append(s["height_err"] / math.tan(math.radians(e)))
+                ry.append(r)
+    return np.asarray(rx, float), np.asarray(ry, float)
+
+
+def fit_registration_gain(rx, ry) -> float:
+    """Least squares through the origin of ry on rx."""
+    rx, ry = np.asarray(rx, float), np.asarray(ry, float)
+    return float(rx @ ry / (rx @ rx))
+
 
 def main(argv=None):
-    from pipeline.evaluate import reliable_min_elevation
-    from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
-    from twin.planner.reliability import predicted_reliable_min_elevation_deg, relief_from_scene
-    from twin.planner.rig import DEFAULT_RIG, load_rig
-    from twin.simulator.scene import DEFAULT_SCENE, load_scene
-
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("evals", nargs="+")
     ap.add_argument("--scene", default=str(DEFAULT_SCENE))
     a = ap.parse_args(argv)
-    rig = load_rig(DEFAULT_RIG)
-    spacing = load_physical(DEFAULT_PHYSICAL).texel_spacing
-    relief = {name: r / spacing for _slot, (name, r) in sorted(relief_from_scene(load_scene(a.scene), rig).items())}
+    relief = scene_relief_texel(a.scene)
     hx, hy, rx, ry = [], [], [], []
     for path in a.evals:
         ev = json.loads(open(path).read())
         print(f"== {path}")
-        for s, h_err in zip(ev["samples"], ev["height_rms_texel_per_sample"]):
-            rel = relief[s["name"]]
-            hx.append(rel)
-            hy.append(h_err)
-            for c in s["by_configuration"]:
-                e, r = c["view_elevation_deg"], c["registration_rms_texel"]
-                if r is not None and e < 60:
-                    rx.append(h_err / math.tan(math.radians(e)))
-                    ry.append(r)
-            pred = predicted_reliable_min_elevation_deg(rel)
-            cs = s["by_configuration"]
-            meas, st = reliable_min_elevation([c["view_elevation_deg"] for c in cs],
-                                              [c["registration_rms_texel"] for c in cs], interpolate=True)
-            print(f"  {s['name']:9s} relief {rel:.3f} texel, height err {h_err:.3f}; reliable_min_elevation_deg "
-                  f"measured {'-' if meas is None else f'{meas:.1f}'} ({st}), predicted {pred:.1f}")
-    hx, hy, rx, ry = map(np.asarray, (hx, hy, rx, ry))
+        samples = sample_records(ev, relief)
+        for s in samples:
+            hx.append(s["relief"])
+            hy.append(s["height_err"])
+            pred = predicted_reliable_min_elevation_deg(s["relief"])
+            meas = s["reliable_measured"]
+            print(f"  {s['name']:9s} relief {s['relief']:.3f} texel, height err {s['height_err']:.3f}; "
+                  f"reliable_min_elevation_deg measured {'-' if meas is None else f'{meas:.1f}'} "
+                  f"({s['reliable_status']}), predicted {pred:.1f}")
+        x, y = registration_points(samples)
+        rx.extend(x)
+        ry.extend(y)
+    hx, hy = np.asarray(hx), np.asarray(hy)
     print(f"height error / relief per sample: {', '.join(f'{v:.2f}' for v in hy / hx)}")
-    print(f"REGISTRATION_GAIN fit (through the origin, {rx.size} points): {float(rx @ ry / (rx @ rx)):.3f}")
+    print(f"REGISTRATION_GAIN fit (through the origin, {len(rx)} points): {fit_registration_gain(rx, ry):.3f}")
 
 
 if __name__ == "__main__":

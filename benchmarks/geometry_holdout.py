@@ -1,0 +1,388 @@
+"""Leave-one-session-out check of the plan's reliability model on the geometry sessions (issue 38).
+
+Reads OUT/sessions.json and each session's eval.json and btf/manifest.json
+(benchmarks/geometry_sessions.py). For each session held out, the constants of
+twin.planner.reliability are fitted on the other sessions as benchmarks/reliability_fit.py fits
+them:
+
+- HEIGHT_ERROR_FRACTION: the mean height error / relief of the samples whose relief exceeds
+  RELIEF_KEPT_TEXEL (not fitted: the one sample above it, the corduroy, and the three below
+  leave it anywhere between 0.24 and 0.74 texel);
+- SHALLOW_ERROR_FRACTION and HEIGHT_ERROR_FLOOR_TEXEL: least squares of max(floor, f relief)
+  against the height error of the samples at or below RELIEF_KEPT_TEXEL (a grid search);
+- REGISTRATION_GAIN: registration on height_err / tan(view elevation), views below 60 deg,
+  through the origin (reliability_fit.fit_registration_gain);
+- POSE_FLOOR_TEXEL: the registration of the views at or above 75 deg with the fitted height
+  part (REGISTRATION_GAIN height_err / tan e) taken out in quadrature, RMS.
+
+The held-out session is then predicted with those constants: per sample the height error and
+reliable_min_elevation_deg (twin.planner.reliability's formulas with the fold's constants),
+per view-elevation band the registration (RMS over the samples' configurations in the band,
+measured and predicted). A second prediction feeds the held-out session's measured height error
+to the registration model alone (which part of a miss is the height model's). The photometric
+gate's constants (PS_DEFAULTS max_residual_rel, residual_band_factor) cannot be refitted
+without reprocessing: per session and sample the residual and normal_weight the process stage
+recorded (manifest heightfield.refine) are listed, and whether they fall in the band.
+
+Writes OUT/holdout.json; prints the tables (markdown).
+
+Run: .venv/bin/python benchmarks/geometry_holdout.py [--out out/geometry_holdout] [--sessions A,B,...]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from reliability_fit import fit_registration_gain, registration_points, sample_records, scene_relief_texel  # noqa: E402
+
+from pipeline.evaluate import ELEVATION_BANDS_DEG  # noqa: E402
+from pipeline.photometric import PS_DEFAULTS  # noqa: E402
+from twin.planner import reliability as rel  # noqa: E402
+
+HEIGHT_BOUND_TEXEL = 0.3      # issue 38's bound on every default sample's height RMS
+ELEVATION_TOLERANCE_DEG = 5.0  # issue 38's bound on predicted against measured reliable elevation
+POSE_BAND_DEG = 75.0
+
+CURRENT = {"RELIEF_KEPT_TEXEL": rel.RELIEF_KEPT_TEXEL, "HEIGHT_ERROR_FRACTION": rel.HEIGHT_ERROR_FRACTION,
+           "SHALLOW_ERROR_FRACTION": rel.SHALLOW_ERROR_FRACTION,
+           "HEIGHT_ERROR_FLOOR_TEXEL": rel.HEIGHT_ERROR_FLOOR_TEXEL, "REGISTRATION_GAIN": rel.REGISTRATION_GAIN,
+           "POSE_FLOOR_TEXEL": rel.POSE_FLOOR_TEXEL}
+FITTED = ("HEIGHT_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "HEIGHT_ERROR_FLOOR_TEXEL", "REGISTRATION_GAIN",
+          "POSE_FLOOR_TEXEL")
+
+
+# -- the model with explicit constants (twin.planner.reliability's formulas; test_geometry_holdout
+#    checks that they agree with the module at its own constants)
+
+def predict_height_err(relief, k: dict) -> float:
+    frac = k["HEIGHT_ERROR_FRACTION"] if relief > k["RELIEF_KEPT_TEXEL"] else k["SHALLOW_ERROR_FRACTION"]
+    return max(k["HEIGHT_ERROR_FLOOR_TEXEL"], frac * relief)
+
+
+def predict_registration(elevation_deg, height_err, k: dict):
+    e = np.radians(np.clip(np.asarray(elevation_deg, float), 1e-3, 90.0))
+    return np.hypot(k["POSE_FLOOR_TEXEL"], k["REGISTRATION_GAIN"] * height_err / np.tan(e))
+
+
+def predict_reliable_from_height(height_err, k: dict, bound=rel.REGISTRATION_BOUND_TEXEL) -> float:
+    room = bound ** 2 - k["POSE_FLOOR_TEXEL"] ** 2
+    if room <= 0:
+        return 90.0
+    return math.degrees(math.atan2(k["REGISTRATION_GAIN"] * height_err, math.sqrt(room)))
+
+
+def predict_reliable(relief, k: dict) -> float:
+    return predict_reliable_from_height(predict_height_err(relief, k), k)
+
+
+# -- fitting
+
+def fit_shallow(relief, height_err, f_grid=None, floor_grid=None):
+    """(fraction, floor) minimising sum (max(floor, f r) - h)^2 over the shallow samples."""
+    r, h = np.asarray(relief, float), np.asarray(height_err, float)
+    f_grid = np.arange(0.0, 1.5001, 0.005) if f_grid is None else f_grid
+    floor_grid = np.arange(0.0, 0.3001, 0.0025) if floor_grid is None else floor_grid
+    pred = np.maximum(floor_grid[:, None, None], f_grid[None, :, None] * r[None, None, :])
+    sse = ((pred - h) ** 2).sum(axis=-1)
+    i, j = np.unravel_index(int(np.argmin(sse)), sse.shape)
+    return float(f_grid[j]), float(floor_grid[i])
+
+
+def fit_constants(sessions: list, base: dict = CURRENT) -> dict:
+    """The fitted constants from sessions (each {"samples": sample_records(...)}); base gives the
+    constants not fitted (RELIEF_KEPT_TEXEL) and any that have no data."""
+    k = dict(base)
+    samples = [s for sess in sessions for s in sess["samples"]]
+    kept = [s for s in samples if s["relief"] > k["RELIEF_KEPT_TEXEL"]]
+    shallow = [s for s in samples if s["relief"] <= k["RELIEF_KEPT_TEXEL"]]
+    if kept:
+        k["HEIGHT_ERROR_FRACTION"] = float(np.mean([s["height_err"] / s["relief"] for s in kept]))
+    if shallow:
+        k["SHALLOW_ERROR_FRACTION"], k["HEIGHT_ERROR_FLOOR_TEXEL"] = fit_shallow(
+            [s["relief"] for s in shallow], [s["height_err"] for s in shallow])
+    rx, ry = registration_points(samples)
+    if rx.size and rx @ rx > 0:
+        k["REGISTRATION_GAIN"] = fit_registration_gain(rx, ry)
+    g = k["REGISTRATION_GAIN"]
+    top = [r * r - (g * s["height_err"] / math.tan(math.radians(e))) ** 2
+           for s in samples for e, r in s["configs"] if r is not None and e >= POSE_BAND_DEG]
+    if top:
+        k["POSE_FLOOR_TEXEL"] = float(np.sqrt(max(0.0, np.mean(top))))
+    return k
+
+
+# -- comparing
+
+def reliable_gap(pred, s) -> float | None:
+    """|predicted - measured| reliable elevation (deg); for a bound (every view passed: measured
+    at or below the lowest view; the highest failed: at or above the highest) the distance to the
+    side of the bound the prediction is on, 0 inside."""
+    st, meas = s["reliable_status"], s["reliable_measured"]
+    if st == "measured":
+        return abs(pred - meas)
+    if st == "lower_bound":
+        return max(0.0, pred - s["view_min"])
+    if st == "none":
+        return max(0.0, s["view_max"] - pred)
+    return None
+
+
+def band_registration(samples, k: dict | None = None, use_measured_height=False) -> list:
+    """Per band of ELEVATION_BANDS_DEG: RMS over the samples' configurations in it of the measured
+    registration, and (k given) of the predicted one."""
+    out = []
+    for lo, hi in zip(ELEVATION_BANDS_DEG[:-1], ELEVATION_BANDS_DEG[1:]):
+        meas, pred = [], []
+        for s in samples:
+            h = s["height_err"] if use_measured_height else (predict_height_err(s["relief"], k) if k else None)
+            for e, r in s["configs"]:
+                if r is not None and lo <= e < hi:
+                    meas.append(r)
+                    if k is not None:
+                        pred.append(float(predict_registration(e, h, k)))
+        rec = {"band_deg": [lo, min(hi, 90)], "n": len(meas),
+               "measured": float(np.sqrt(np.mean(np.square(meas)))) if meas else None}
+        if k is not None:
+            rec["predicted"] = float(np.sqrt(np.mean(np.square(pred)))) if pred else None
+        out.append(rec)
+    return out
+
+
+def scale_of(session: dict):
+    return (session.get("design") or {}).get("scale")
+
+
+def loo(sessions: list, base: dict = CURRENT, group=None) -> list:
+    """One fold per session: constants fitted on the others (``group``: a function of a session;
+    then on the others of the same group only, e.g. ``scale_of``), the held-out session's figures."""
+    folds = []
+    for i, held in enumerate(sessions):
+        train = [s for j, s in enumerate(sessions) if j != i and (group is None or group(s) == group(held))]
+        if not train:
+            continue
+        k = fit_constants(train, base)
+        rows = []
+        for s in held["samples"]:
+            pred = predict_reliable(s["relief"], k)
+            pred_h = predict_reliable_from_height(s["height_err"], k)
+            pred_now = predict_reliable(s["relief"], base)
+            rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
+                         "height_err_predicted": predict_height_err(s["relief"], k),
+                         "height_ok": s["height_err"] < HEIGHT_BOUND_TEXEL,
+                         "reliable_measured": s["reliable_measured"], "reliable_status": s["reliable_status"],
+                         "view_min": s["view_min"], "view_max": s["view_max"],
+                         "reliable_predicted": pred, "gap_deg": reliable_gap(pred, s),
+                         "reliable_predicted_measured_height": pred_h, "gap_measured_height_deg": reliable_gap(pred_h, s),
+                         "reliable_predicted_current": pred_now, "gap_current_deg": reliable_gap(pred_now, s)})
+        folds.append({"held_out": held["name"], "fitted_on": [s["name"] for s in train], "constants": k,
+                      "samples": rows, "bands": band_registration(held["samples"], k)})
+    return folds
+
+
+def spread(values) -> dict:
+    v = [x for x in values if x is not None]
+    if not v:
+        return {"median": None, "min": None, "max": None, "n": 0}
+    return {"median": float(np.median(v)), "min": float(np.min(v)), "max": float(np.max(v)), "n": len(v)}
+
+
+# -- the photometric gate, as the process stage recorded it
+
+def photometric_record(manifest: dict, names: list) -> dict:
+    hf = manifest.get("heightfield") or {}
+    ref = hf.get("refine") or {}
+    opts = ref.get("options") or {}
+    m = float(opts.get("max_residual_rel", PS_DEFAULTS["max_residual_rel"]))
+    f = float(opts.get("residual_band_factor", PS_DEFAULTS["residual_band_factor"]))
+    out = {"n_configurations_used": len(ref.get("configurations", [])), "reason": ref.get("reason"),
+           "band": [m / f, m * f], "samples": []}
+    per_sample = hf.get("per_sample") or []
+    for i, name in enumerate(names):
+        w = (ref.get("windows") or [])[i] if i < len(ref.get("windows") or []) else {}
+        ps = per_sample[i] if i < len(per_sample) and isinstance(per_sample[i], dict) else {}
+        mvs = ps.get("mvs_refine") if isinstance(ps.get("mvs_refine"), dict) else {}
+        r = w.get("residual_rel_median")
+        out["samples"].append({"name": name, "residual_rel": r, "normal_weight": w.get("normal_weight"),
+                               "confident_fraction": w.get("confident_fraction"), "reason": w.get("reason"),
+                               "in_band": None if r is None else bool(m / f < r < m * f),
+                               "stereo_relief_kept": (ps.get("selection") or {}).get("relief_kept"),
+                               "mvs_refine": mvs.get("skipped") or ("applied" if mvs else None)})
+    return out
+
+
+def load(out: Path, names=None) -> list:
+    index = json.loads((out / "sessions.json").read_text())
+    relief = scene_relief_texel(ROOT / index.get("scene", "scenes/default.yaml"))
+    order = index.get("order") or list(index["sessions"])
+    sessions = []
+    for name in order:
+        if names and name not in names:
+            continue
+        rec = index["sessions"][name]
+        ev_path = out / rec["eval_json"]
+        if not ev_path.exists():
+            continue
+        ev = json.loads(ev_path.read_text())
+        samples = sample_records(ev, relief)
+        man_path = out / rec["manifest"]
+        photo = photometric_record(json.loads(man_path.read_text()), [s["name"] for s in samples]) \
+            if man_path.exists() else None
+        sessions.append({"name": name, "design": rec, "samples": samples, "photometric": photo,
+                         "registration_rms_texel": ev.get("registration_rms_texel"),
+                         "height_rms_texel": ev.get("height_rms_texel"),
+                         "reflectance_rel_rms": ev.get("reflectance_rel_rms")})
+    return sessions
+
+
+def _f(x, fmt=".2f"):
+    return "-" if x is None else format(x, fmt)
+
+
+def _meas(r):
+    if r["reliable_status"] == "measured":
+        return _f(r["reliable_measured"], ".1f")
+    if r["reliable_status"] == "lower_bound":
+        return f"<= {r['view_min']:.1f}"
+    return f">= {r['view_max']:.1f}" if r["view_max"] is not None else "-"
+
+
+def report(sessions: list, folds: list, folds_scale: list | None = None) -> str:
+    L = []
+    L.append("### Sessions\n")
+    L.append("| session | design | scale | spp | seed | configurations | view elevations (deg) | pass the photometric "
+             "rules (plan / processed) | wall s | reflectance | registration | height RMS |")
+    L.append("| --- |" + " --- |" * 11)
+    for s in sessions:
+        d = s["design"]
+        p = s["photometric"] or {}
+        L.append(f"| {s['name']} | {d['why']} | {d['scale']} | {d['spp']} | {d['seed']} | {d['n_configurations']} | "
+                 f"{d['view_elevations_deg'][0]:.0f}-{d['view_elevations_deg'][-1]:.0f} ({len(d['view_elevations_deg'])} views) | "
+                 f"{d.get('photometric_configurations_planned', '-')} / {p.get('n_configurations_used', '-')} | "
+                 f"{sum(v for k, v in d.get('seconds', {}).items() if k != 'plan'):.0f} | "
+                 f"{_f(s['reflectance_rel_rms'], '.3f')} | {_f(s['registration_rms_texel'])} | {_f(s['height_rms_texel'])} |")
+    L.append("\nCommands (`rigtwin` is `.venv/bin/python -m rigtwin`; OUT = out/geometry_holdout):\n")
+    for s in sessions:
+        c = {k: v.replace(str(ROOT / "out" / "geometry_holdout"), "OUT") for k, v in s["design"].get("commands", {}).items()}
+        L.append(f"- {s['name']}: `{c.get('plan', '')}`; `{c.get('simulate', '')}`")
+    L.append("\nprocess and evaluate: `rigtwin process OUT/NAME/session --out OUT/NAME/btf`, "
+             "`rigtwin evaluate OUT/NAME/session OUT/NAME/btf --json OUT/NAME/eval.json`.")
+    L.append("\n### Constants per fold (fitted on every session but the held-out one)\n")
+    L.append("| held out | " + " | ".join(FITTED) + " |")
+    L.append("| --- |" + " --- |" * len(FITTED))
+    L.append("| (twin.planner.reliability now) | " + " | ".join(f"{CURRENT[c]:.3f}" for c in FITTED) + " |")
+    for fo in folds:
+        L.append(f"| {fo['held_out']} | " + " | ".join(f"{fo['constants'][c]:.3f}" for c in FITTED) + " |")
+    for fo in folds_scale or []:
+        L.append(f"| {fo['held_out']} (same-scale fold: {', '.join(fo['fitted_on'])}) | "
+                 + " | ".join(f"{fo['constants'][c]:.3f}" for c in FITTED) + " |")
+    L.append("\n### Held out: per session and sample\n")
+    sc = {(fo["held_out"], r["name"]): r for fo in folds_scale or [] for r in fo["samples"]}
+    L.append("| held out | sample | relief | height RMS (measured / predicted) | < 0.3 | reliable elev. measured | "
+             "predicted (fold) | gap | predicted from measured height | gap | predicted (same-scale fold) | gap | "
+             "predicted (constants now) | gap |")
+    L.append("| --- |" + " --- |" * 13)
+    for fo in folds:
+        for r in fo["samples"]:
+            q = sc.get((fo["held_out"], r["name"]))
+            L.append(f"| {fo['held_out']} | {r['name']} | {r['relief']:.3f} | {r['height_err']:.3f} / "
+                     f"{r['height_err_predicted']:.3f} | {'yes' if r['height_ok'] else 'NO'} | {_meas(r)} | "
+                     f"{r['reliable_predicted']:.1f} | {_f(r['gap_deg'], '.1f')} | "
+                     f"{r['reliable_predicted_measured_height']:.1f} | {_f(r['gap_measured_height_deg'], '.1f')} | "
+                     + (f"{q['reliable_predicted']:.1f} | {_f(q['gap_deg'], '.1f')} | " if q else "- | - | ")
+                     + f"{r['reliable_predicted_current']:.1f} | {_f(r['gap_current_deg'], '.1f')} |")
+    L.append("\n### Held out: registration per view-elevation band (texel, measured / predicted by the fold)\n")
+    bands = [f"{b['band_deg'][0]:g}-{b['band_deg'][1]:g}" for b in folds[0]["bands"]] if folds else []
+    L.append("| held out | " + " | ".join(bands) + " |")
+    L.append("| --- |" + " --- |" * len(bands))
+    for fo in folds:
+        L.append(f"| {fo['held_out']} | " + " | ".join(
+            "-" if b["measured"] is None else f"{b['measured']:.2f} / {b['predicted']:.2f} ({b['n']})"
+            for b in fo["bands"]) + " |")
+    L.append("\n### Spread over the held-out sessions (median [min, max])\n")
+    names = [r["name"] for r in folds[0]["samples"]] if folds else []
+    L.append("| sample | height RMS | reliable elev. measured | gap, fold | gap, measured height | gap, same-scale fold "
+             "| gap, constants now |")
+    L.append("| --- | --- | --- | --- | --- | --- | --- |")
+    for n in names:
+        rows = [r for fo in folds for r in fo["samples"] if r["name"] == n]
+        rows_sc = [r for fo in folds_scale or [] for r in fo["samples"] if r["name"] == n]
+        cells = []
+        for key, rr in (("height_err", rows), ("reliable_measured", rows), ("gap_deg", rows),
+                        ("gap_measured_height_deg", rows), ("gap_deg", rows_sc), ("gap_current_deg", rows)):
+            sp = spread([r[key] for r in rr if key != "reliable_measured" or r["reliable_status"] == "measured"])
+            cells.append("-" if sp["median"] is None else f"{sp['median']:.2f} [{sp['min']:.2f}, {sp['max']:.2f}]"
+                         + ("" if sp["n"] == len(rr) else f" ({sp['n']} of {len(rr)})"))
+        L.append(f"| {n} | " + " | ".join(cells) + " |")
+    L.append("\n### Photometric refinement as processed (manifest heightfield.refine)\n")
+    L.append("| session | configurations used | " + " | ".join(f"{n}: residual / weight" for n in names) +
+             " | multi-view refinement on | note |")
+    L.append("| --- | --- |" + " --- |" * len(names) + " --- | --- |")
+    for s in sessions:
+        p = s["photometric"]
+        if p is None:
+            continue
+        cells = []
+        for x in p["samples"]:
+            cells.append(("-" if x["residual_rel"] is None else f"{x['residual_rel']:.3f}") + " / " +
+                         ("-" if x["normal_weight"] is None else f"{x['normal_weight']:.2f}") +
+                         (" (in band)" if x["in_band"] else ""))
+        mvs = ", ".join(x["name"] for x in p["samples"] if x["mvs_refine"] == "applied") or "none"
+        notes = sorted({x["reason"] for x in p["samples"] if x["reason"]} | ({p["reason"]} if p["reason"] else set()))
+        L.append(f"| {s['name']} | {p['n_configurations_used']} | " + " | ".join(cells) + f" | {mvs} | "
+                 + "; ".join(notes) + " |")
+    return "\n".join(L)
+
+
+def checks(folds: list) -> dict:
+    height_fail = [(fo["held_out"], r["name"], r["height_err"]) for fo in folds for r in fo["samples"]
+                   if not r["height_ok"]]
+    gap_fail = [(fo["held_out"], r["name"], r["gap_deg"]) for fo in folds for r in fo["samples"]
+                if r["gap_deg"] is None or r["gap_deg"] > ELEVATION_TOLERANCE_DEG]
+    n = sum(len(fo["samples"]) for fo in folds)
+    return {"n_session_samples": n, "height_failures": height_fail, "elevation_failures": gap_fail}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="out/geometry_holdout")
+    ap.add_argument("--sessions", default="", help="comma-separated session names (default: every evaluated one)")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    if not out.is_absolute():
+        out = ROOT / out
+    sessions = load(out, [x for x in a.sessions.split(",") if x] or None)
+    if len(sessions) < 2:
+        raise SystemExit(f"need at least 2 evaluated sessions, found {len(sessions)}")
+    folds = loo(sessions)
+    folds_scale = loo(sessions, group=scale_of)
+    allk = fit_constants(sessions)
+    ch = checks(folds)
+    ch_scale = checks(folds_scale)
+    print(report(sessions, folds, folds_scale))
+    print(f"\nconstants fitted on all {len(sessions)} sessions: " +
+          ", ".join(f"{c} {allk[c]:.3f}" for c in FITTED))
+    print(f"height RMS >= {HEIGHT_BOUND_TEXEL}: {len(ch['height_failures'])} of {ch['n_session_samples']} "
+          f"held-out samples: " + ", ".join(f"{a}/{b} {c:.3f}" for a, b, c in ch["height_failures"]))
+    for label, c_ in (("all other sessions", ch), ("the other sessions of its scale", ch_scale)):
+        print(f"reliable elevation off by > {ELEVATION_TOLERANCE_DEG:g} deg, fitted on {label}: "
+              f"{len(c_['elevation_failures'])} of {c_['n_session_samples']}: "
+              + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in c_["elevation_failures"]))
+    for sc_ in sorted({scale_of(s) for s in sessions}):
+        k_ = fit_constants([s for s in sessions if scale_of(s) == sc_])
+        print(f"constants fitted on the {sc_} sessions: " + ", ".join(f"{c} {k_[c]:.3f}" for c in FITTED))
+    (out / "holdout.json").write_text(json.dumps({"sessions": [{k: v for k, v in s.items()} for s in sessions],
+                                                  "folds": folds, "folds_same_scale": folds_scale,
+                                                  "constants_all": allk, "constants_now": CURRENT,
+                                                  "checks": ch, "checks_same_scale": ch_scale}, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
