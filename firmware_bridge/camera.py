@@ -232,10 +232,10 @@ class TwinCamera:
         scene_path = scene or DEFAULT_SCENE
         self.out, self.clock, self.rig = Path(out), clock, rig
         self.base = task_base(rig.source, scene_path, scale=cam.scale, spp=cam.spp, seed=cam.seed,
-                              variant=choose_variant(cam.variant), iso=iso)
+                              variant=choose_variant(cam.variant), iso=iso, stage_spp=cam.stage_spp)
         _, scene, _ = cached_context(rig.source, scene_path, self.base["scale"], iso)
         self.truth = TruthWriter(rig, scene, self.base["scale"], out, cam.truth_supersample,
-                                 meta={k: self.base[k] for k in ("seed", "spp", "variant", "iso")})
+                                 meta={k: self.base[k] for k in ("seed", "spp", "stage_spp", "variant", "iso")})
         self.overhead = rig.camera.shot_overhead_s
         self.download_s = rig.camera.download_s
         self.compute_s = 0.0

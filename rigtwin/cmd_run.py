@@ -18,7 +18,7 @@ import sys
 
 from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_int
 from twin.errors import RigTwinError
-from twin.simulator.camera_settings import DEFAULTS, TwinCameraSettings, scale_text
+from twin.simulator.camera_settings import DEFAULTS, UNIT_KINDS, TwinCameraSettings, scale_text
 from twin.simulator.render.variant import VARIANT_HELP
 
 
@@ -54,6 +54,9 @@ def add_parser(sub, name):
                    help=f"camera twin: image scale, 0.125 or 1/8 (default {scale_text(DEFAULTS.scale)})")
     p.add_argument("--spp", type=positive_int, default=DEFAULTS.spp,
                    help="camera twin: samples per pixel (default %(default)s)")
+    p.add_argument("--stage-spp", default="", metavar="KIND=N,...",
+                   help="camera twin: samples per pixel of some kinds of unit instead of --spp, e.g. intrinsics=16 "
+                        f"(kinds: {', '.join(UNIT_KINDS)})")
     p.add_argument("--seed", type=nonnegative_int, default=DEFAULTS.seed,
                    help="camera twin: seed of the render and sensor noise (default %(default)s)")
     p.add_argument("--variant", help="camera twin: " + VARIANT_HELP)
@@ -72,7 +75,8 @@ def run(args) -> int:
         out = execute(args.plan_dir, args.out, backend=args.backend, camera=args.camera, port=args.port,
                       command=args.camera_command, command_timeout_s=args.command_timeout_s, resume=args.resume,
                       time_scale=args.time_scale, rig=args.rig,
-                      twin=TwinCameraSettings(scale=args.scale, spp=args.spp, seed=args.seed, variant=args.variant),
+                      twin=TwinCameraSettings(scale=args.scale, spp=args.spp, seed=args.seed, variant=args.variant,
+                                              stage_spp=args.stage_spp),
                       scene=args.scene,
                       progress=not args.no_progress and sys.stderr.isatty(), light=args.light,
                       light_command=args.light_command, operator=operator, operator_script=args.operator_script,

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from rigtwin.args import image_scale, nonnegative_int, positive_float, positive_int
 from twin.errors import EXIT_INTERRUPTED
-from twin.simulator.camera_settings import DEFAULTS, TwinCameraSettings, scale_text
+from twin.simulator.camera_settings import DEFAULTS, UNIT_KINDS, TwinCameraSettings, scale_text
 from twin.simulator.capture import SimulateInterrupted, simulate
 from twin.simulator.render.variant import VARIANT_HELP
 from twin.simulator.scene import DEFAULT_SCENE
@@ -26,6 +26,9 @@ def add_parser(sub, name):
     p.add_argument("--scale", type=image_scale, default=DEFAULTS.scale,
                    help=f"image scale, 1 = 8688x5792 (default {scale_text(DEFAULTS.scale)})")
     p.add_argument("--spp", type=positive_int, default=DEFAULTS.spp, help="samples per pixel (default %(default)s)")
+    p.add_argument("--stage-spp", default="", metavar="KIND=N,...",
+                   help="samples per pixel of some kinds of unit instead of --spp, e.g. intrinsics=16,modeling=8 "
+                        f"(kinds: {', '.join(UNIT_KINDS)})")
     p.add_argument("--configs", help="subset: N (first N in visiting order), a:b, or plan ids i,j,k")
     p.add_argument("--seed", type=nonnegative_int, default=DEFAULTS.seed,
                    help="seed of every random stream (default %(default)s)")
@@ -37,7 +40,8 @@ def add_parser(sub, name):
 
 
 def run(args) -> int:
-    camera = TwinCameraSettings(scale=args.scale, spp=args.spp, seed=args.seed, variant=args.variant)
+    camera = TwinCameraSettings(scale=args.scale, spp=args.spp, seed=args.seed, variant=args.variant,
+                                stage_spp=args.stage_spp)
     t0 = time.perf_counter()
     try:
         cap = simulate(args.scene, args.plan, args.out, rig_path=args.rig, camera=camera,

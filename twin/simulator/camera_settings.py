@@ -37,6 +37,11 @@ class TwinCameraSettings:
     variant: str | None = None
     """Mitsuba variant; None: CUDA, else LLVM with the libLLVM guard, else scalar
     (twin.simulator.render.choose_variant)"""
+    stage_spp: tuple = ()
+    """samples per pixel of some kinds of unit instead of ``spp``: ((kind, spp), ...) or a
+    mapping, kind one of UNIT_KINDS (a calibration stage's kind, or "configuration"); the others
+    at ``spp``. The scale stays one for the session: the pipeline calibrates the one sensor size
+    it rectifies"""
 
     @classmethod
     def from_dict(cls, overrides=None) -> "TwinCameraSettings":
@@ -51,7 +56,13 @@ class TwinCameraSettings:
         return cls(**overrides)
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["stage_spp"] = dict(self.stage_spp)
+        return d
+
+    def spp_of(self, kind: str | None) -> int:
+        """Samples per pixel of a unit of ``kind`` (None: a configuration)."""
+        return dict(self.stage_spp).get(kind or "configuration", self.spp)
 
     def __post_init__(self):
         s = self.scale
@@ -63,8 +74,40 @@ class TwinCameraSettings:
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= low):
                 what = "a positive integer" if low else "0 or a positive integer"
                 raise CameraSettingsError(f"--{name.replace('_', '-')} must be {what}, got {v}")
+        object.__setattr__(self, "stage_spp", parse_stage_spp(self.stage_spp))
         if self.variant is not None and not (isinstance(self.variant, str) and self.variant):
             raise CameraSettingsError(f"--variant: expected a Mitsuba variant's name, got {self.variant!r}")
+
+
+UNIT_KINDS = ("intrinsics", "colorchecker", "spectralon", "photon_transfer", "modeling", "drift_reference",
+              "configuration")
+"""the kinds of unit a session renders: twin.planner.calibration_plan's stage kinds, and the
+protocol's configurations"""
+
+
+def parse_stage_spp(value) -> tuple:
+    """((kind, spp), ...) sorted by UNIT_KINDS' order from a mapping, pairs, or the option's text
+    'kind=N,kind=N'; a one-line error naming the bad kind or value."""
+    if isinstance(value, str):
+        pairs = []
+        for item in filter(None, (x.strip() for x in value.split(","))):
+            kind, eq, n = item.partition("=")
+            if not eq:
+                raise CameraSettingsError(f"--stage-spp: expected kind=N, got {item!r}")
+            try:
+                pairs.append((kind.strip(), int(n)))
+            except ValueError:
+                raise CameraSettingsError(f"--stage-spp: {kind.strip()}: spp must be a positive integer, got {n!r}") from None
+        value = pairs
+    items = list(value.items()) if isinstance(value, dict) else [tuple(x) for x in (value or ())]
+    out = {}
+    for kind, n in items:
+        if kind not in UNIT_KINDS:
+            raise CameraSettingsError(f"--stage-spp: unknown unit kind {kind!r} (expected one of: {', '.join(UNIT_KINDS)})")
+        if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+            raise CameraSettingsError(f"--stage-spp: {kind}: spp must be a positive integer, got {n!r}")
+        out[kind] = n
+    return tuple((k, out[k]) for k in UNIT_KINDS if k in out)
 
 
 DEFAULTS = TwinCameraSettings()

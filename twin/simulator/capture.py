@@ -120,6 +120,7 @@ def render_unit(task) -> dict:
     q = np.asarray(task["q"], float)
     stage_kind = None if isinstance(unit, int) else unit["kind"]
     subject = "samples" if stage_kind is None else _SUBJECT[stage_kind]
+    spp = unit_spp(task)
     state = _imperfect_state(task, rig, scene, code, key, q)
     if state is not None:  # the real rig's errors (twin.simulator.imperfections); the truth keeps the ideal scene
         q = state["q_render"]
@@ -130,7 +131,7 @@ def render_unit(task) -> dict:
         # the room's stray light rendered alone (lighting 'dark': its emitter only) and added to
         # every shot: in one render with the light, Mitsuba's emitter sampling would spend half
         # the samples on it (4 spp: the circles board's grid no longer found)
-        stray = render_radiance(scene, rig, q, lighting="dark", scale=task["scale"], spp=task["spp"],
+        stray = render_radiance(scene, rig, q, lighting="dark", scale=task["scale"], spp=spp,
                                 seed=_render_seed(task["seed"], "dark", key + 7919), variant=task["variant"],
                                 subject=subject, target_view=unit.get("target_view", 0) if stage_kind else 0)
         scene = _without_stray(scene)
@@ -145,7 +146,7 @@ def render_unit(task) -> dict:
         # the random streams of the configurations' states keep their kinds (modeling, primary, dark)
         kind = {"ceiling": "modeling", "led": "primary", "off": "dark"}[light] if stage_kind is None else code
         t0 = time.perf_counter()
-        radiance = render_radiance(scene, rig, q, lighting=_LIGHTING[light], scale=task["scale"], spp=task["spp"],
+        radiance = render_radiance(scene, rig, q, lighting=_LIGHTING[light], scale=task["scale"], spp=spp,
                                    seed=_render_seed(task["seed"], kind, key + (0 if stage_kind is None else
                                                                                    lights.index(light))),
                                    variant=task["variant"], subject=subject,
@@ -195,10 +196,17 @@ def _imperfect_state(task, rig, scene, code, key, q):
                           q_reached=task.get("q_reached"))
 
 
-def task_base(rig_path, scene_path, *, scale, spp, seed, variant, iso):
-    """The fields every render task shares (plain values: tasks travel to dask workers)."""
+def task_base(rig_path, scene_path, *, scale, spp, seed, variant, iso, stage_spp=()):
+    """The fields every render task shares (plain values: tasks travel to dask workers);
+    ``stage_spp``: TwinCameraSettings.stage_spp (the spp of some kinds of unit)."""
     return {"rig": str(rig_path), "scene": str(scene_path), "scale": scale, "spp": spp, "seed": seed,
-            "variant": variant, "iso": iso}
+            "variant": variant, "iso": iso, "stage_spp": dict(stage_spp)}
+
+
+def unit_spp(task) -> int:
+    """Samples per pixel of the task's unit: its kind's in the task's stage_spp, else spp."""
+    u = task["unit"]
+    return int((task.get("stage_spp") or {}).get("configuration" if isinstance(u, int) else u["kind"], task["spp"]))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -403,7 +411,8 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, camera: TwinCamera
     else:
         chosen = [cfgs[p] for p in positions]
     variant = choose_variant(camera.variant)
-    base = task_base(rig_path, scene_path, scale=scale, spp=spp, seed=seed, variant=variant, iso=iso)
+    base = task_base(rig_path, scene_path, scale=scale, spp=spp, seed=seed, variant=variant, iso=iso,
+                     stage_spp=camera.stage_spp)
     staging = out / ".staging"
     units = session_units(plan, chosen, calibration)
     cshots = configuration_shots(rig)
@@ -425,7 +434,8 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, camera: TwinCamera
     fileio.write_bytes(out / PLAN_COPY, plan_bytes)
     session = new_session_record(plan_dir, plan_bytes, rig, scene.physical)
     entry = {"backend": SIMULATE_BACKEND, "camera": "twin", "scene": str(scene_path), "seed": seed, "scale": scale,
-             "spp": spp, "configurations": [c["id"] for c in chosen], "calibration": bool(calibration),
+             "spp": spp, "stage_spp": dict(camera.stage_spp), "configurations": [c["id"] for c in chosen],
+             "calibration": bool(calibration),
              "started_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
              "status": "running"}
     session["runs"].append(entry)
@@ -445,7 +455,7 @@ def simulate(scene_path, plan_dir, out_dir, *, rig_path=None, camera: TwinCamera
 
     t0 = time.perf_counter()
     truth = TruthWriter(rig, scene, scale, out, truth_supersample,
-                        meta={"seed": seed, "spp": spp, "variant": variant, "iso": iso})
+                        meta={"seed": seed, "spp": spp, "stage_spp": dict(camera.stage_spp), "variant": variant, "iso": iso})
     clock = 0.0
     with Journal(out / JOURNAL) as journal:
         for (unit, q, sh, cfg), res in bar(zip(units, results), "truth and journal", len(units)):
