@@ -111,11 +111,12 @@ def protocol_coverage_html(summary) -> str:
             ("rendered, processed and evaluated", proto.get("rendered"), f"of {n}"),
             ("calibration stages (all rendered)", proto.get("n_calibration_stages"), "")]
     fid = "".join(f"<tr><td>{escape(r['stage'])}</td><td>{escape(r['covers'])}</td><td class=u>"
-                  f"{escape(r['fidelity'])}</td></tr>" for r in summary.get("stage_fidelity") or [])
+                  f"{escape(r.get('text') or r['fidelity'])}</td><td class=u>{escape(r.get('reason') or '')}</td></tr>"
+                  for r in summary.get("stage_fidelity") or [])
     strata = "".join(f"<tr><td>{escape(st['name'])}</td><td>{st['N']}</td><td>{len(st['ids'])}</td></tr>"
                      for st in proto.get("strata") or [])
     return ("<h2>What was validated</h2>" + _table(rows)
-            + "<h3>Fidelity per stage</h3><table class=v><tr><th>stage</th><th>covers</th><th>fidelity</th></tr>"
+            + "<h3>Fidelity per stage</h3><table class=v><tr><th>stage</th><th>covers</th><th>fidelity</th><th>why</th></tr>"
             + fid + "</table><h3>Strata of the rendered subset</h3><table class=v><tr><th>stratum</th>"
             "<th>configurations</th><th>rendered</th></tr>" + strata + "</table>")
 

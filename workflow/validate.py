@@ -57,7 +57,7 @@ from twin.planner.rig import load_rig
 from twin.planner.sampling import make_pattern
 from twin.session import session_sha256
 from twin.simulator import imperfections
-from twin.simulator.camera_settings import TwinCameraSettings
+from twin.simulator.camera_settings import TwinCameraSettings, scale_text
 from twin.simulator.exposure import check_scene, check_spectralon
 from twin.simulator.preview import write_preview
 from twin.simulator.scene import load_scene
@@ -102,6 +102,10 @@ class Preset:
     """seed of the subset's draw and its intervals' bootstrap (None: seed)"""
     variant: str | None = None
     """Mitsuba variant of every render (None: twin.simulator.render.choose_variant's default)"""
+    stage_spp: tuple = ()
+    """((unit kind, spp), ...): samples per pixel of some calibration stages instead of ``spp``
+    (twin.simulator.camera_settings.TwinCameraSettings.stage_spp), each with its measured reason
+    in STAGE_SPP_REASONS; the scale stays the session's one"""
     frame_reach_deg: float | None = None
     """lowest view elevation at which process finds the frame in a modeling shot rendered at this
     preset's scale and spp (benchmarks/frame_reach.py, docs/experiments/validate_verdict.md); a
@@ -116,13 +120,13 @@ PRESETS = {
                  exposure_scale=1 / 32, exposure_spp=4, workers=None, fit_latent=8, fit_crop=24, fit_steps=None,
                  # frame found at every thesis view from 13.7 deg up; lost at 12.3, 9.4, 7.9, 6.5, 5.0 (found at
                  # 10.8 with the minimum 6 targets): benchmarks/frame_reach.py
-                 frame_reach_deg=13.7),
+                 frame_reach_deg=13.7, stage_spp=(("intrinsics", 16),)),
     # twice ci's resolution and configurations, 8 spp, a finer truth: what the calibration figures
     # (principal point, pose) and the reflectance gain from resolution
     "mid": Preset("mid", render_configurations=48, scale=1 / 8, spp=8, truth_supersample=4, time_scale=300.0,
                   exposure_scale=1 / 32, exposure_spp=4, workers=None, fit_latent=8, fit_crop=48, fit_steps=None,
                   # found from 7.9 deg up (lost at 6.5, found at 5.0 with 8 of 12 targets): frame_reach.py
-                  frame_reach_deg=7.9),
+                  frame_reach_deg=7.9, stage_spp=(("intrinsics", 16),)),
     # every configuration at full scale: a workstation or a cluster (--scheduler); the emulated
     # run at 50 x (the bus emulation is tested there)
     "full": Preset("full", render_configurations=None, scale=1.0, spp=64, truth_supersample=4, time_scale=50.0,
@@ -135,18 +139,58 @@ MAX_RUN_RESUMES = 3
 BUS_LOSSES = ("no status packet", "no answer to ping")
 """the emulated bus's messages of a packet lost to the host's load"""
 
-STAGE_FIDELITY = (
-    ("plan", "every configuration", "exact: the planner's own checks (no rendering)"),
-    ("exposure", "every configuration", "a coarse LED render (preset exposure_scale, exposure_spp): the bracket's "
-     "clipping and noise floor per sample; a coarse render under-counts small sharp highlights "
-     "(twin.simulator.exposure)"),
-    ("run", "every stop", "exact motion on the emulated servos, time-scaled; dry stops outside the subset"),
-    ("calibration stages", "every stop", "rendered at the preset's scale and spp: intrinsics, colour, pose and "
-     "heights come from them as in a real capture"),
-    ("configurations", "the subset", "rendered at the preset's scale and spp; the whole protocol's figures "
-     "estimated from them (workflow.subset)"),
+CALIBRATION_UNITS = (
+    ("intrinsics", "target views", "intrinsics: principal point, focal, distortion"),
+    ("colorchecker", "ColorChecker", "colour correction"),
+    ("spectralon", "Spectralon", "the reflectance scale and the LED's profile"),
+    ("photon_transfer", "photon transfer", "the noise model (flats and darks)"),
+    ("modeling", "modeling stops", "the stereo heights and the frame's pose"),
+    ("drift_reference", "drift references", "the LED's drift over the session"),
 )
-"""what each stage sees of the user's protocol, and at what fidelity (the report's table)"""
+"""(unit kind, stage name, what its figures are) of the calibration stages, in the report's order"""
+
+STAGE_SPP_REASONS: dict = {
+    ("ci", "intrinsics"): "at 1/16 the target views' render noise moves the principal point: over 6 render "
+                          "seeds 0.5-11.9 px (median 6.7, 5 of 6 above the 5 px capture bound) at 4 spp, 0.7-6.2 px "
+                          "(median 2.6, 1 of 6) at 16 spp, reprojection 0.071 -> 0.037 px; about +0.7 s per view, "
+                          "14 s for the 20 views (benchmarks/stage_fidelity.py)",
+    ("mid", "intrinsics"): "at 1/8 the principal point is 2.7-4.5 px at 4 spp and 0.8-1.4 px at 16 spp over 2 render "
+                           "seeds, reprojection 0.052 -> 0.027 px; about +30 s for the 20 views "
+                           "(benchmarks/stage_fidelity.py)",
+}
+"""{(preset name, unit kind): why that stage renders at its spp}: the measured evidence
+(benchmarks/stage_fidelity.py, docs/experiments/stage_fidelity.md); a stage without an entry
+renders at the preset's spp"""
+
+
+def stage_fidelity(p: Preset) -> list:
+    """What each stage sees of the user's protocol and at what fidelity, with the reason (the
+    report's table): [{stage, covers, scale, spp, fidelity, reason}]."""
+    sp = dict(p.stage_spp)
+    rows = [{"stage": "plan", "covers": "every configuration", "scale": None, "spp": None,
+             "fidelity": "exact: the planner's own checks (no rendering)", "reason": "nothing to render"},
+            {"stage": "exposure", "covers": "every configuration", "scale": p.exposure_scale, "spp": p.exposure_spp,
+             "fidelity": "a coarse LED render: the bracket's clipping and noise floor per sample",
+             "reason": "a coarse render under-counts small sharp highlights (twin.simulator.exposure); "
+                       "every configuration at the preset's render scale would cost the subset's time per "
+                       "configuration"},
+            {"stage": "run", "covers": "every stop", "scale": None, "spp": None,
+             "fidelity": "exact motion on the emulated servos, time-scaled; dry stops outside the subset",
+             "reason": "the servos' timing, faults and resume need no image"}]
+    for kind, name, what in CALIBRATION_UNITS:
+        n = sp.get(kind, p.spp)
+        rows.append({"stage": name, "covers": "every stop", "scale": p.scale, "spp": n,
+                     "fidelity": f"rendered: {what} come from it as in a real capture",
+                     "reason": STAGE_SPP_REASONS.get((p.name, kind), "the preset's spp (no figure of this stage "
+                                                     "was measured to need more)")})
+    rows.append({"stage": "configurations", "covers": "the subset", "scale": p.scale, "spp": p.spp,
+                 "fidelity": "rendered; the whole protocol's figures estimated from them (workflow.subset)",
+                 "reason": "the preset's scale and spp: its cost sets the preset's time"})
+    for r in rows:  # the one-line text the report shows
+        at = "" if r["scale"] is None else f"scale {scale_text(r['scale'])}, {r['spp']} spp: "
+        r["text"] = f"{at}{r['fidelity']}"
+    return rows
+
 
 
 def load_thresholds(path) -> dict:
@@ -369,13 +413,13 @@ def stage_run(s: Settings, plan, subset):
     rig = load_rig(s.rig)
     shoot = _read(subset.dir / "subset.json")["ids"]
     inputs = {"plan": plan.outputs_sha256, "subset": subset.outputs_sha256, "scene_sha256": load_scene(s.scene).sha256,
-              "scale": p.scale, "spp": p.spp, "variant": p.variant,
+              "scale": p.scale, "spp": p.spp, "stage_spp": [list(x) for x in p.stage_spp], "variant": p.variant,
               "seed": p.seed, "time_scale": p.time_scale, "backend": "dynamixel (emulated)", "camera": "twin",
               "truth_supersample": p.truth_supersample, "software": _software_sha("firmware_bridge")}
 
     def work(d):
         camera = TwinCameraSettings(scale=p.scale, spp=p.spp, truth_supersample=p.truth_supersample, seed=p.seed,
-                                    variant=p.variant)
+                                    variant=p.variant, stage_spp=p.stage_spp)
         resumes = []
         while True:
             resume = (d / "session.json").exists()
@@ -624,7 +668,7 @@ def build_summary(s: Settings, results: dict) -> dict:
              "error_budget": load_error_budget(s.error_budget, s.scene) if s.error_budget else None}
     return {"preset": asdict(s.preset), "rig": s.rig, "scene": s.scene, "pattern": s.pattern, "protocol": protocol,
             "frame_reach": reach,
-            "stage_fidelity": [{"stage": a, "covers": b, "fidelity": c} for a, b, c in STAGE_FIDELITY],
+            "stage_fidelity": stage_fidelity(s.preset),
             "sample_names": [smp.name for smp in scene.samples],
             "exposure": exposure, "estimates": protocol_estimates(
                 sub, ev, s.preset.seed if s.preset.subset_seed is None else s.preset.subset_seed,
