@@ -69,9 +69,12 @@ PRESET_FLOORS = {
     # configurations viewed above every default sample's reliable elevation (26 deg) and the frame
     # reach, where the protocol has no problem; height, calibration and colour its session's
     # (the calibration stages are the rig's, the same renders in every protocol at one seed)
-    "ci": {"focal_rel_err": 3.71e-4, "principal_point_err_px": 0.431, "reproj_rms_px": 0.0715,
+    # (the calibration figures: the thesis ci run of 2026-12-25 with the target views at 16 spp,
+    # stage_spp; at 4 spp they were 3.71e-4, 0.431 px, 0.0715 px: a good draw of a 0.5-11.9 px spread
+    # over render seeds, docs/experiments/stage_fidelity.md)
+    "ci": {"focal_rel_err": 7.09e-4, "principal_point_err_px": 2.93, "reproj_rms_px": 0.0362,
            "pose_rot_err_deg": 0.243, "pose_trans_err_mm": 3.78, "frame_detect_failures": 0,
-           "colour_deltaE2000_mean": 0.277, "reflectance_rel_rms": 0.163, "registration_rms_texel": 0.423,
+           "colour_deltaE2000_mean": 0.280, "reflectance_rel_rms": 0.163, "registration_rms_texel": 0.423,
            "height_rms_texel": 0.399},
     # mid: measured on the 55-configuration miniature of the thesis pattern (8 views x 4 lights,
     # 2026-12-19), before validate rendered the user's own protocol
@@ -105,9 +108,9 @@ BOUND_HEADROOM = 1.5
 """a preset's regression bound over its floor (seeded, so the same code gives the same figures:
 the headroom is for a changed pattern, not noise)"""
 BOUND_OVERRIDES = {
-    # the principal point at ci: the mid preset measures 2.46 px, so ci's 0.43 is a good draw; one
-    # frame-detection failure allowed where none or few were measured
-    "ci": {"principal_point_err_px": 1.5, "frame_detect_failures": 5},
+    # one frame-detection failure allowed where none or few were measured (ci's principal point
+    # now takes the headroom: at 16 spp its seeds spread 0.7-6.2 px, stage_fidelity.md)
+    "ci": {"frame_detect_failures": 5},
     "mid": {"frame_detect_failures": 1},
 }
 PRESET_BOUNDS = {name: dict({k: BOUND_HEADROOM * v for k, v in floors.items()}, **BOUND_OVERRIDES.get(name, {}))
