@@ -154,6 +154,9 @@ STAGE_SPP_REASONS: dict = {
                           "seeds 0.5-11.9 px (median 6.7, 5 of 6 above the 5 px capture bound) at 4 spp, 0.7-6.2 px "
                           "(median 2.6, 1 of 6) at 16 spp, reprojection 0.071 -> 0.037 px; about +0.7 s per view, "
                           "14 s for the 20 views (benchmarks/stage_fidelity.py)",
+    ("ci", "modeling"): "the preset's spp: at 4 spp process finds the frame in every modeling stop; 16 spp "
+                        "improves their pose (0.061-0.087 -> 0.040-0.048 deg over 6 seeds) for about +30 s, but what "
+                        "that does to the heights they feed was not measured (docs/experiments/stage_fidelity.md)",
     ("mid", "intrinsics"): "at 1/8 the principal point is 2.7-4.5 px at 4 spp and 0.8-1.4 px at 16 spp over 2 render "
                            "seeds, reprojection 0.052 -> 0.027 px; about +30 s for the 20 views "
                            "(benchmarks/stage_fidelity.py)",
@@ -180,7 +183,7 @@ def stage_fidelity(p: Preset) -> list:
     for kind, name, what in CALIBRATION_UNITS:
         n = sp.get(kind, p.spp)
         rows.append({"stage": name, "covers": "every stop", "scale": p.scale, "spp": n,
-                     "fidelity": f"rendered: {what} come from it as in a real capture",
+                     "fidelity": f"rendered, as in a real capture: {what}",
                      "reason": STAGE_SPP_REASONS.get((p.name, kind), "the preset's spp (no figure of this stage "
                                                      "was measured to need more)")})
     rows.append({"stage": "configurations", "covers": "the subset", "scale": p.scale, "spp": p.spp,
