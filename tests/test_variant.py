@@ -126,7 +126,7 @@ def test_fit_preview_variant_reaches_the_renderer(spy, tmp_path, model, monkeypa
     def fake_fit(data, *a, out_dir, **k):
         shutil.copytree(model, out_dir, dirs_exist_ok=True)
         return {"latent": 4, "rms": 0.0, "compression_ratio": 1.0, "n_coefficients": 1, "train_time_s": 0.0,
-                "baselines": {}}
+                "baselines": {}, "data": {"name": "stub", "n_configurations": 1, "shape": [8, 8]}}  # as fit_btf records
 
     monkeypatch.setattr(F, "truth_source", lambda *a, **k: Data())
     monkeypatch.setattr(F, "fit_btf", fake_fit)
