@@ -14,7 +14,8 @@ from twin.journal import JOURNAL, SESSION
 from twin.planner.calibration_plan import with_calibration_counts as calibration_overrides
 from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
 from twin.planner.plan_report import calibration_groups, write_plan
-from twin.planner.reliability import parse_relief_mm, relief_from_scene, reliability_report
+from twin.planner.reliability import (PHOTOMETRIC_CONFIGURATIONS_NEEDED, parse_relief_mm, photometric_check,
+                                      relief_from_scene, reliability_report)
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.planner.sampling import PATTERNS, make_pattern
 from twin.simulator.exposure import check_scene, parse_bracket
@@ -93,7 +94,8 @@ def run(args) -> int:
     res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty(),
                     workers=args.workers, disk_cache=not args.no_cache)
     reliability = _reliability(res, reliefs)
-    plan, details = write_plan(args.out, res, reliability=reliability)
+    photometric = _photometric(res)
+    plan, details = write_plan(args.out, res, reliability=reliability, photometric=photometric)
     out = Path(args.out).resolve()
     tl = res.timeline
     print(f"{plan['n_configurations']} configurations ({plan['n_views']} views), "
@@ -116,6 +118,8 @@ def run(args) -> int:
               f"relief {r['relief_rms_mm']:.3f} mm RMS", file=sys.stderr)
         if r["warning"]:
             print(f"warning: {r['warning']}", file=sys.stderr)
+    if photometric["warning"]:
+        print(f"warning: {photometric['warning']}", file=sys.stderr)
     if args.scene:
         exposure_check(args, rig, plan, out)
     if details["budget_warning"]:
@@ -152,6 +156,19 @@ def _reliability(res, reliefs):
     reliefs, names, phys = reliefs
     views = [res.configurations[i].view_dir for i in res.order]
     return reliability_report(views, reliefs, phys.texel_spacing, names)
+
+
+def _photometric(res):
+    """How many of the plan's configurations pass the photometric refinement's rules
+    (pipeline.photometric.select_observations at PS_DEFAULTS, on the planned directions), against
+    twin.planner.reliability.PHOTOMETRIC_CONFIGURATIONS_NEEDED."""
+    from pipeline.photometric import PS_DEFAULTS, select_observations
+
+    cfgs = [res.configurations[i] for i in res.order]
+    n = int(select_observations([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], PS_DEFAULTS).size)
+    rules = (f"view >= {PS_DEFAULTS['min_view_elevation_deg']:g} deg, light >= {PS_DEFAULTS['min_light_elevation_deg']:g} "
+             f"deg, half vector outside {PS_DEFAULTS['specular_cone_deg']:g} deg of the zenith")
+    return photometric_check(n, len(cfgs), PHOTOMETRIC_CONFIGURATIONS_NEEDED, rules)
 
 
 def exposure_check(args, rig, plan, out):

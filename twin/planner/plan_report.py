@@ -259,6 +259,8 @@ def report_html(res, plan, details) -> str:
         imgs += (f'<h2>Tightest moment</h2><p>{escape(details["tightest_picture"])}</p>'
                  '<p><img src="tightest.png" alt="rig at its smallest clearance"></p>')
     warns = ([warn] if warn else []) + [r["warning"] for r in details.get("reliability") or [] if r["warning"]]
+    if (details.get("photometric") or {}).get("warning"):
+        warns.append(details["photometric"]["warning"])
     banner = "".join(f'<p style="color:#b00;font-weight:bold">{escape(w)}</p>' for w in warns)
     imgs = calibration_table_html(res.calibration_stages) + reliability_html(details.get("reliability")) + imgs
     return f"""<!doctype html>
@@ -288,12 +290,13 @@ def reliability_html(rel) -> str:
             + table(rows, head=head))
 
 
-def write_plan(out_dir, res, reliability=None):
+def write_plan(out_dir, res, reliability=None, photometric=None):
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_json(res)
     details = details_json(res)
     details["reliability"] = reliability
+    details["photometric"] = photometric
     write_trajectory(out / "trajectory.npz", res)
     for name, data in figures(res).items():
         fileio.write_bytes(out / name, data)

@@ -131,3 +131,25 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
                               f"(relief {rec['relief_rms_mm']:.3f} mm RMS)")
         out.append(rec)
     return out
+
+
+# pipeline.photometric.PS_DEFAULTS["min_observations"] (the planner imports no pipeline; a test checks
+# they agree): with fewer configurations passing its rules the process stage skips the refinement.
+# At exactly 4 the geometry sessions (docs/experiments/geometry_holdout.md) refined on thesis20_q4_s5
+# (1/4) and not on fib6x6_e8_s1 (1/8: no texel confident), so no higher number is supported yet
+PHOTOMETRIC_CONFIGURATIONS_NEEDED = 4
+
+
+def photometric_check(n_passing: int, n_configurations: int, needed: int, rules: str = "") -> dict:
+    """The design against the photometric refinement before the capture: ``n_passing`` of the
+    plan's ``n_configurations`` pass pipeline.photometric's rules (counted by the caller with
+    pipeline.photometric.select_observations on the plan's directions: the planner imports no
+    pipeline); a one-line warning when fewer than ``needed`` do."""
+    n, total, need = int(n_passing), int(n_configurations), int(needed)
+    rec = {"configurations_passing": n, "configurations": total, "needed": need, "rules": rules, "warning": None}
+    if n < need:
+        rec["warning"] = (f"{n} of {total} configurations pass the photometric refinement's rules"
+                          + (f" ({rules})" if rules else "") + f", under the {need} it needs: the samples' "
+                          "heights stay the stereo's (a shallow sample its plane), so their height error and "
+                          "reliable elevation are worse than predicted")
+    return rec
