@@ -188,10 +188,15 @@ def main(argv=None):
         t0 = time.perf_counter()
         rec = run_session(s, out, log=lambda m: print(m, flush=True))
         rec["wall_s"] = time.perf_counter() - t0
-        prev = index["sessions"].get(s["name"], {})
+        # another invocation (--only other sessions) may have written the index since: re-read it and
+        # replace this session's record only; OUT/NAME/record.json keeps the record beside its outputs
+        index = json.loads(index_path.read_text()) if index_path.exists() else index
+        rec_path = out / s["name"] / "record.json"
+        prev = index["sessions"].get(s["name"]) or (json.loads(rec_path.read_text()) if rec_path.exists() else {})
         # keep the stage times of an earlier run when this one skipped the stage
         rec["seconds"] = {**prev.get("seconds", {}), **rec["seconds"]} if set(rec["skipped"]) else rec["seconds"]
         rec["wall_s_stages"] = sum(v for k, v in rec["seconds"].items() if k != "plan")
+        rec_path.write_text(json.dumps(rec, indent=1))
         index["sessions"][s["name"]] = rec
         index["order"] = [x["name"] for x in SESSIONS if x["name"] in index["sessions"]]
         index_path.write_text(json.dumps(index, indent=1))
