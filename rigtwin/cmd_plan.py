@@ -162,7 +162,7 @@ def _photometric(res):
     """How many of the plan's configurations pass the photometric refinement's rules
     (pipeline.photometric.select_observations at PS_DEFAULTS, on the planned directions), against
     twin.planner.reliability.PHOTOMETRIC_CONFIGURATIONS_NEEDED."""
-    from pipeline.photometric import PS_DEFAULTS, select_observations
+    from pipeline.photometric import PS_DEFAULTS, select_observations  # lazy: the pipeline's rules, for this count only
 
     cfgs = [res.configurations[i] for i in res.order]
     n = int(select_observations([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], PS_DEFAULTS).size)

@@ -16,6 +16,10 @@ from pipeline.session import read_session_input
 from rigtwin.cli import main
 from twin.planner.rig import DEFAULT_RIG
 
+PHOTOMETRIC = "pass the photometric refinement's rules"
+"""the plan's warning for a tiny plan's few photometric configurations (issue 38), beside the
+warnings these tests are about"""
+
 
 def run(capsys, argv):
     code = main(argv)
@@ -269,7 +273,7 @@ def test_damaged_cache_entries_are_swept_again(fresh_cache, tmp_path, capsys, rn
         damage(e, colliding_pose(np.array(e["from"]), np.array(e["to"]), rng))
     f.write_text(json.dumps(data))
     code, err, again = plan_line(capsys, tmp_path / "p2")
-    assert code == 0 and not [ln for ln in err if "warning" in ln]
+    assert code == 0 and not [ln for ln in err if "warning" in ln and PHOTOMETRIC not in ln]
     assert (again["collisions"], again["min_clearance_m"]) == (cold["collisions"], cold["min_clearance_m"])
     assert [c["joints"] for c in again["configurations"]] == [c["joints"] for c in cold["configurations"]]
 
@@ -304,9 +308,11 @@ def test_a_negative_clearance_is_a_collision_whatever_its_source(fresh_cache, tm
     code, err, lied = plan_line(capsys, tmp_path / "p2")
     assert lied["min_clearance_m"] < 0  # the moves through the colliding poses, measured
     assert lied["collisions"] >= 1
+    err = [ln for ln in err if PHOTOMETRIC not in ln]
     assert code == 0 and len(err) == 1 and err[0].startswith("warning: the plan's moves break the safety margin")
     code, err, clean = plan_line(capsys, tmp_path / "p3")
-    assert (clean["collisions"], clean["min_clearance_m"]) == (0, cold["min_clearance_m"]) and not err
+    assert (clean["collisions"], clean["min_clearance_m"]) == (0, cold["min_clearance_m"])
+    assert not [ln for ln in err if PHOTOMETRIC not in ln]
 
 
 # (7) a number YAML reads as text
@@ -345,6 +351,7 @@ def test_plan_workers_above_the_cores_are_capped(capsys, tmp_path, monkeypatch):
 
     monkeypatch.setattr(rargs, "usable_cores", lambda: 4)
     code, err, _ = run(capsys, [*TINY, "--workers", "500", "--out", str(tmp_path / "p")])
+    err = [ln for ln in err if PHOTOMETRIC not in ln]
     assert code == 0 and err == ["warning: --workers 500: more processes than the 4 cores here run; using 3"]
     assert rargs.cap_workers(3, beside_this_one=True) == (3, None) and rargs.cap_workers(4)[0] == 4
 
