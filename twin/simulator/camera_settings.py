@@ -62,7 +62,7 @@ class TwinCameraSettings:
 
     def spp_of(self, kind: str | None) -> int:
         """Samples per pixel of a unit of ``kind`` (None: a configuration)."""
-        return dict(self.stage_spp).get(kind or "configuration", self.spp)
+        return spp_of_kind(self.stage_spp, self.spp, kind)
 
     def __post_init__(self):
         s = self.scale
@@ -83,6 +83,12 @@ UNIT_KINDS = ("intrinsics", "colorchecker", "spectralon", "photon_transfer", "mo
               "configuration")
 """the kinds of unit a session renders: twin.planner.calibration_plan's stage kinds, and the
 protocol's configurations"""
+
+
+def spp_of_kind(stage_spp, spp: int, kind: str | None) -> int:
+    """Samples per pixel of a unit of ``kind`` (None: a configuration) under ``stage_spp`` (pairs or
+    a mapping), else ``spp``: the one rule of TwinCameraSettings.spp_of and the render tasks."""
+    return int(dict(stage_spp or ()).get(kind or "configuration", spp))
 
 
 def parse_stage_spp(value) -> tuple:

@@ -35,7 +35,7 @@ from twin.journal import JOURNAL, Journal, new_session_record, unit_record
 from twin.planner.physical import load_physical
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.simulator import imperfections as imp
-from twin.simulator.camera_settings import DEFAULTS, TwinCameraSettings
+from twin.simulator.camera_settings import DEFAULTS, TwinCameraSettings, spp_of_kind
 from twin.simulator.exposure import coverage_of_radiance, sample_masks
 from twin.simulator.scene import load_scene
 from twin.simulator.sensor import COLOUR_CHAINS, SensorModel
@@ -206,7 +206,7 @@ def task_base(rig_path, scene_path, *, scale, spp, seed, variant, iso, stage_spp
 def unit_spp(task) -> int:
     """Samples per pixel of the task's unit: its kind's in the task's stage_spp, else spp."""
     u = task["unit"]
-    return int((task.get("stage_spp") or {}).get("configuration" if isinstance(u, int) else u["kind"], task["spp"]))
+    return spp_of_kind(task.get("stage_spp"), task["spp"], None if isinstance(u, int) else u["kind"])
 
 
 # ---------------------------------------------------------------------------------------------
