@@ -151,9 +151,10 @@ def test_tracking_reaches_goal_within_one_tick(rig, emu):
     bus.enable()
     goal = np.clip(rig.home + np.array([0.2, -0.3, 0.25, 0.3]), rig.lower, rig.upper)
     bus.write_goals(goal)
-    t0, peak = emu.virtual_time(), np.zeros(4)
+    t0, peak, polls = emu.virtual_time(), np.zeros(4), 0
     while True:
         st = bus.read_state()
+        polls += 1
         peak = np.maximum(peak, np.abs(st.dq))
         if not st.moving.any():
             break
@@ -163,12 +164,22 @@ def test_tracking_reaches_goal_within_one_tick(rig, emu):
     assert st.ticks.tolist() == bus.ticks_from_joint(goal).tolist()
     assert np.all(st.moving_status & ct.MS_IN_POSITION)
     assert np.all(peak <= rig.vel * bus.profile_margin * 1.01)  # the servo profile caps the speed
-    assert np.all(peak > 0.5 * rig.vel)
+    # the profile it moved on: Profile Velocity is the rig's joint speed times the margin, rounded up
+    # to one unit, or the factory Velocity Limit where that is lower (the W270s here). The polled
+    # speeds cannot show it: at 10x virtual time the moves last 40-60 ms real, 15-47 polls on an
+    # idle host and 3 on CI's loaded one (2026-12-25), none of them in the cruise
+    unit = np.array([ct.VEL_UNIT_TICKS_S / ct.ticks_per_rad(s.gear_ratio) for s in rig.bus.servos])
+    rated = np.array([ct.VELOCITY_LIMIT_DEFAULT[s.model] for s in rig.bus.servos]) * unit
+    prof = np.array([emu.item(s.id, "profile_velocity") for s in rig.bus.servos]) * unit
+    want = np.minimum(rig.vel * bus.profile_margin, rated)
+    assert np.all((prof >= want - 1e-12) & (prof < want + unit)), (prof, want)
+    assert np.all(prof > 0.5 * rig.vel)
     # the emulator injects no faults, but its servos answer from a thread of this process, and a
     # reply now and then misses the SDK's window: one retry of a polling Sync Read in 2 of 18 runs of
     # this test alone on an idle 2-core machine (15-47 polls a run; 2026-12-18), one in a fresh-clone
-    # suite. The driver retries that (at most 2 per transaction); a lossy bus would retry every poll
-    assert bus.stats["retries"] <= 2, bus.stats
+    # suite. The driver retries that (at most 2 per transaction); a lossy bus would retry every poll,
+    # so the bound is a quarter of the polls (and 2 where a loaded host leaves few polls)
+    assert bus.stats["retries"] <= max(2, polls // 4), (bus.stats, polls)
     bus.close()
 
 
