@@ -40,29 +40,50 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from geometry_sessions import plan_key  # noqa: E402
 from reliability_fit import fit_registration_gain, registration_points, sample_records, scene_relief_texel  # noqa: E402
 
+from pipeline.capture_design import capture_design  # noqa: E402
 from pipeline.evaluate import ELEVATION_BANDS_DEG  # noqa: E402
 from pipeline.photometric import PS_DEFAULTS  # noqa: E402
 from twin.planner import reliability as rel  # noqa: E402
+from twin.planner.physical import DEFAULT_PHYSICAL, load_physical  # noqa: E402
+from twin.planner.rig import DEFAULT_RIG, load_rig  # noqa: E402
 
 HEIGHT_BOUND_TEXEL = 0.3      # issue 38's bound on every default sample's height RMS
 ELEVATION_TOLERANCE_DEG = 5.0  # issue 38's bound on predicted against measured reliable elevation
 POSE_BAND_DEG = 75.0
 
 CURRENT = {"RELIEF_KEPT_TEXEL": rel.RELIEF_KEPT_TEXEL, "HEIGHT_ERROR_FRACTION": rel.HEIGHT_ERROR_FRACTION,
-           "SHALLOW_ERROR_FRACTION": rel.SHALLOW_ERROR_FRACTION,
+           "STEREO_ERROR_FRACTION": rel.STEREO_ERROR_FRACTION, "SHALLOW_ERROR_FRACTION": rel.SHALLOW_ERROR_FRACTION,
            "HEIGHT_ERROR_FLOOR_TEXEL": rel.HEIGHT_ERROR_FLOOR_TEXEL, "REGISTRATION_GAIN": rel.REGISTRATION_GAIN,
            "POSE_FLOOR_TEXEL": rel.POSE_FLOOR_TEXEL}
-FITTED = ("HEIGHT_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "HEIGHT_ERROR_FLOOR_TEXEL", "REGISTRATION_GAIN",
-          "POSE_FLOOR_TEXEL")
+FITTED = ("HEIGHT_ERROR_FRACTION", "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "HEIGHT_ERROR_FLOOR_TEXEL",
+          "REGISTRATION_GAIN", "POSE_FLOOR_TEXEL")
+FULL = rel.FULL_DESIGN
+# the folds start from the constants fitted before issue 38 (q4, q4b: docs/experiments/grazing_geometry.md)
+# for what a fold's sessions have no data on; STEREO_ERROR_FRACTION came from these sessions themselves
+# (twin.planner.reliability), so a fold without a 'stereo' sample predicts nothing for one
+FOLD_BASE = dict(CURRENT, STEREO_ERROR_FRACTION=None)
 
 
 # -- the model with explicit constants (twin.planner.reliability's formulas; test_geometry_holdout
 #    checks that they agree with the module at its own constants)
 
-def predict_height_err(relief, k: dict) -> float:
-    frac = k["HEIGHT_ERROR_FRACTION"] if relief > k["RELIEF_KEPT_TEXEL"] else k["SHALLOW_ERROR_FRACTION"]
+def height_path(relief, k: dict, design=FULL) -> str:
+    if relief > k["RELIEF_KEPT_TEXEL"]:
+        return "refined" if design.photometric or design.multiview else "stereo"
+    return "shallow refined" if design.photometric else "plane"
+
+
+def predict_height_err(relief, k: dict, design=FULL) -> float:
+    path = height_path(relief, k, design)
+    if path == "plane":
+        return float(relief)
+    frac = {"refined": k["HEIGHT_ERROR_FRACTION"], "stereo": k["STEREO_ERROR_FRACTION"]}.get(
+        path, k["SHALLOW_ERROR_FRACTION"])
+    if frac is None:  # a path none of the fold's sessions took: no prediction
+        return None
     return max(k["HEIGHT_ERROR_FLOOR_TEXEL"], frac * relief)
 
 
@@ -78,8 +99,9 @@ def predict_reliable_from_height(height_err, k: dict, bound=rel.REGISTRATION_BOU
     return math.degrees(math.atan2(k["REGISTRATION_GAIN"] * height_err, math.sqrt(room)))
 
 
-def predict_reliable(relief, k: dict) -> float:
-    return predict_reliable_from_height(predict_height_err(relief, k), k)
+def predict_reliable(relief, k: dict, design=FULL) -> float | None:
+    h = predict_height_err(relief, k, design)
+    return None if h is None else predict_reliable_from_height(h, k)
 
 
 # -- fitting
@@ -95,15 +117,19 @@ def fit_shallow(relief, height_err, f_grid=None, floor_grid=None):
     return float(f_grid[j]), float(floor_grid[i])
 
 
-def fit_constants(sessions: list, base: dict = CURRENT) -> dict:
+def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
     """The fitted constants from sessions (each {"samples": sample_records(...)}); base gives the
     constants not fitted (RELIEF_KEPT_TEXEL) and any that have no data."""
     k = dict(base)
     samples = [s for sess in sessions for s in sess["samples"]]
-    kept = [s for s in samples if s["relief"] > k["RELIEF_KEPT_TEXEL"]]
-    shallow = [s for s in samples if s["relief"] <= k["RELIEF_KEPT_TEXEL"]]
-    if kept:
-        k["HEIGHT_ERROR_FRACTION"] = float(np.mean([s["height_err"] / s["relief"] for s in kept]))
+    paths = {id(s): height_path(s["relief"], k, sess.get("design_model", FULL))
+             for sess in sessions for s in sess["samples"]}
+    for const, path in (("HEIGHT_ERROR_FRACTION", "refined"), ("STEREO_ERROR_FRACTION", "stereo")):
+        kept = [s for s in samples if paths[id(s)] == path]
+        if kept:
+            k[const] = float(np.mean([s["height_err"] / s["relief"] for s in kept]))
+    # a shallow sample without the photometric refinement keeps the plane (error = relief): nothing to fit
+    shallow = [s for s in samples if paths[id(s)] == "shallow refined"]
     if shallow:
         k["SHALLOW_ERROR_FRACTION"], k["HEIGHT_ERROR_FLOOR_TEXEL"] = fit_shallow(
             [s["relief"] for s in shallow], [s["height_err"] for s in shallow])
@@ -123,7 +149,9 @@ def fit_constants(sessions: list, base: dict = CURRENT) -> dict:
 def reliable_gap(pred, s) -> float | None:
     """|predicted - measured| reliable elevation (deg); for a bound (every view passed: measured
     at or below the lowest view; the highest failed: at or above the highest) the distance to the
-    side of the bound the prediction is on, 0 inside."""
+    side of the bound the prediction is on, 0 inside. None without a prediction."""
+    if pred is None:
+        return None
     st, meas = s["reliable_status"], s["reliable_measured"]
     if st == "measured":
         return abs(pred - meas)
@@ -134,23 +162,23 @@ def reliable_gap(pred, s) -> float | None:
     return None
 
 
-def band_registration(samples, k: dict | None = None, use_measured_height=False) -> list:
+def band_registration(samples, k: dict | None = None, use_measured_height=False, design=FULL) -> list:
     """Per band of ELEVATION_BANDS_DEG: RMS over the samples' configurations in it of the measured
     registration, and (k given) of the predicted one."""
     out = []
     for lo, hi in zip(ELEVATION_BANDS_DEG[:-1], ELEVATION_BANDS_DEG[1:]):
         meas, pred = [], []
         for s in samples:
-            h = s["height_err"] if use_measured_height else (predict_height_err(s["relief"], k) if k else None)
+            h = s["height_err"] if use_measured_height else (predict_height_err(s["relief"], k, design) if k else None)
             for e, r in s["configs"]:
                 if r is not None and lo <= e < hi:
                     meas.append(r)
                     if k is not None:
-                        pred.append(float(predict_registration(e, h, k)))
+                        pred.append(None if h is None else float(predict_registration(e, h, k)))
         rec = {"band_deg": [lo, min(hi, 90)], "n": len(meas),
                "measured": float(np.sqrt(np.mean(np.square(meas)))) if meas else None}
-        if k is not None:
-            rec["predicted"] = float(np.sqrt(np.mean(np.square(pred)))) if pred else None
+        if k is not None:  # none where a sample of the band has no prediction (a path the fold never saw)
+            rec["predicted"] = float(np.sqrt(np.mean(np.square(pred)))) if pred and None not in pred else None
         out.append(rec)
     return out
 
@@ -159,7 +187,7 @@ def scale_of(session: dict):
     return (session.get("design") or {}).get("scale")
 
 
-def loo(sessions: list, base: dict = CURRENT, group=None) -> list:
+def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT) -> list:
     """One fold per session: constants fitted on the others (``group``: a function of a session;
     then on the others of the same group only, e.g. ``scale_of``), the held-out session's figures."""
     folds = []
@@ -168,13 +196,15 @@ def loo(sessions: list, base: dict = CURRENT, group=None) -> list:
         if not train:
             continue
         k = fit_constants(train, base)
+        design = held.get("design_model", FULL)
         rows = []
         for s in held["samples"]:
-            pred = predict_reliable(s["relief"], k)
+            pred = predict_reliable(s["relief"], k, design)
             pred_h = predict_reliable_from_height(s["height_err"], k)
-            pred_now = predict_reliable(s["relief"], base)
+            pred_now = predict_reliable(s["relief"], now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
-                         "height_err_predicted": predict_height_err(s["relief"], k),
+                         "path": height_path(s["relief"], k, design),
+                         "height_err_predicted": predict_height_err(s["relief"], k, design),
                          "height_ok": s["height_err"] < HEIGHT_BOUND_TEXEL,
                          "reliable_measured": s["reliable_measured"], "reliable_status": s["reliable_status"],
                          "view_min": s["view_min"], "view_max": s["view_max"],
@@ -182,7 +212,7 @@ def loo(sessions: list, base: dict = CURRENT, group=None) -> list:
                          "reliable_predicted_measured_height": pred_h, "gap_measured_height_deg": reliable_gap(pred_h, s),
                          "reliable_predicted_current": pred_now, "gap_current_deg": reliable_gap(pred_now, s)})
         folds.append({"held_out": held["name"], "fitted_on": [s["name"] for s in train], "constants": k,
-                      "samples": rows, "bands": band_registration(held["samples"], k)})
+                      "samples": rows, "bands": band_registration(held["samples"], k, design=design)})
     return folds
 
 
@@ -217,6 +247,18 @@ def photometric_record(manifest: dict, names: list) -> dict:
     return out
 
 
+def session_design(out: Path, rec: dict) -> tuple:
+    """(Design, record) of a session from its plan's directions of the configurations it captured
+    and its scale (pipeline.capture_design: what `rigtwin plan --capture-scale` would say)."""
+    plan = json.loads((out / "_plans" / plan_key(rec["plan_args"]) / "plan.json").read_text())
+    byid = {c["id"]: c for c in plan["configurations"]}
+    cfgs = [byid[i] for i in rec["configuration_ids"]]
+    a, _, b = str(rec["scale"]).partition("/")
+    scale = float(a) / float(b) if b else float(a)
+    return capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], load_rig(DEFAULT_RIG),
+                          load_physical(DEFAULT_PHYSICAL).texel_spacing, scale)
+
+
 def load(out: Path, names=None) -> list:
     index = json.loads((out / "sessions.json").read_text())
     relief = scene_relief_texel(ROOT / index.get("scene", "scenes/default.yaml"))
@@ -234,7 +276,9 @@ def load(out: Path, names=None) -> list:
         man_path = out / rec["manifest"]
         photo = photometric_record(json.loads(man_path.read_text()), [s["name"] for s in samples]) \
             if man_path.exists() else None
-        sessions.append({"name": name, "design": rec, "samples": samples, "photometric": photo,
+        design, design_rec = session_design(out, rec)
+        sessions.append({"name": name, "design": rec, "design_model": design, "capture_design": design_rec,
+                         "samples": samples, "photometric": photo,
                          "registration_rms_texel": ev.get("registration_rms_texel"),
                          "height_rms_texel": ev.get("height_rms_texel"),
                          "reflectance_rel_rms": ev.get("reflectance_rel_rms")})
@@ -257,14 +301,18 @@ def report(sessions: list, folds: list, folds_scale: list | None = None) -> str:
     L = []
     L.append("### Sessions\n")
     L.append("| session | design | scale | spp | seed | configurations | view elevations (deg) | pass the photometric "
-             "rules (plan / processed) | wall s | reflectance | registration | height RMS |")
-    L.append("| --- |" + " --- |" * 11)
+             "rules (plan / processed) | their lights' spread | stereo px per texel | refinements the plan predicts | "
+             "wall s | reflectance | registration | height RMS |")
+    L.append("| --- |" + " --- |" * 14)
     for s in sessions:
         d = s["design"]
         p = s["photometric"] or {}
+        cd, dm = s["capture_design"], s["design_model"]
+        refs = ", ".join(n for n, ok in (("photometric", dm.photometric), ("multi-view", dm.multiview)) if ok) or "none"
         L.append(f"| {s['name']} | {d['why']} | {d['scale']} | {d['spp']} | {d['seed']} | {d['n_configurations']} | "
                  f"{d['view_elevations_deg'][0]:.0f}-{d['view_elevations_deg'][-1]:.0f} ({len(d['view_elevations_deg'])} views) | "
                  f"{d.get('photometric_configurations_planned', '-')} / {p.get('n_configurations_used', '-')} | "
+                 f"{_f(cd['photometric']['light_spread'], '.3f')} | {cd['stereo_px_per_texel']:.2f} | {refs} | "
                  f"{sum(v for k, v in d.get('seconds', {}).items() if k != 'plan'):.0f} | "
                  f"{_f(s['reflectance_rel_rms'], '.3f')} | {_f(s['registration_rms_texel'])} | {_f(s['height_rms_texel'])} |")
     L.append("\nCommands (`rigtwin` is `.venv/bin/python -m rigtwin`; OUT = out/geometry_holdout):\n")
@@ -278,32 +326,32 @@ def report(sessions: list, folds: list, folds_scale: list | None = None) -> str:
     L.append("| --- |" + " --- |" * len(FITTED))
     L.append("| (twin.planner.reliability now) | " + " | ".join(f"{CURRENT[c]:.3f}" for c in FITTED) + " |")
     for fo in folds:
-        L.append(f"| {fo['held_out']} | " + " | ".join(f"{fo['constants'][c]:.3f}" for c in FITTED) + " |")
+        L.append(f"| {fo['held_out']} | " + " | ".join(_f(fo['constants'][c], '.3f') for c in FITTED) + " |")
     for fo in folds_scale or []:
         L.append(f"| {fo['held_out']} (same-scale fold: {', '.join(fo['fitted_on'])}) | "
-                 + " | ".join(f"{fo['constants'][c]:.3f}" for c in FITTED) + " |")
+                 + " | ".join(_f(fo['constants'][c], '.3f') for c in FITTED) + " |")
     L.append("\n### Held out: per session and sample\n")
     sc = {(fo["held_out"], r["name"]): r for fo in folds_scale or [] for r in fo["samples"]}
-    L.append("| held out | sample | relief | height RMS (measured / predicted) | < 0.3 | reliable elev. measured | "
+    L.append("| held out | sample | relief | heights | height RMS (measured / predicted) | < 0.3 | reliable elev. measured | "
              "predicted (fold) | gap | predicted from measured height | gap | predicted (same-scale fold) | gap | "
              "predicted (constants now) | gap |")
-    L.append("| --- |" + " --- |" * 13)
+    L.append("| --- |" + " --- |" * 14)
     for fo in folds:
         for r in fo["samples"]:
             q = sc.get((fo["held_out"], r["name"]))
-            L.append(f"| {fo['held_out']} | {r['name']} | {r['relief']:.3f} | {r['height_err']:.3f} / "
-                     f"{r['height_err_predicted']:.3f} | {'yes' if r['height_ok'] else 'NO'} | {_meas(r)} | "
-                     f"{r['reliable_predicted']:.1f} | {_f(r['gap_deg'], '.1f')} | "
+            L.append(f"| {fo['held_out']} | {r['name']} | {r['relief']:.3f} | {r['path']} | {r['height_err']:.3f} / "
+                     f"{_f(r['height_err_predicted'], '.3f')} | {'yes' if r['height_ok'] else 'NO'} | {_meas(r)} | "
+                     f"{_f(r['reliable_predicted'], '.1f')} | {_f(r['gap_deg'], '.1f')} | "
                      f"{r['reliable_predicted_measured_height']:.1f} | {_f(r['gap_measured_height_deg'], '.1f')} | "
-                     + (f"{q['reliable_predicted']:.1f} | {_f(q['gap_deg'], '.1f')} | " if q else "- | - | ")
-                     + f"{r['reliable_predicted_current']:.1f} | {_f(r['gap_current_deg'], '.1f')} |")
+                     + (f"{_f(q['reliable_predicted'], '.1f')} | {_f(q['gap_deg'], '.1f')} | " if q else "- | - | ")
+                     + f"{_f(r['reliable_predicted_current'], '.1f')} | {_f(r['gap_current_deg'], '.1f')} |")
     L.append("\n### Held out: registration per view-elevation band (texel, measured / predicted by the fold)\n")
     bands = [f"{b['band_deg'][0]:g}-{b['band_deg'][1]:g}" for b in folds[0]["bands"]] if folds else []
     L.append("| held out | " + " | ".join(bands) + " |")
     L.append("| --- |" + " --- |" * len(bands))
     for fo in folds:
         L.append(f"| {fo['held_out']} | " + " | ".join(
-            "-" if b["measured"] is None else f"{b['measured']:.2f} / {b['predicted']:.2f} ({b['n']})"
+            "-" if b["measured"] is None else f"{b['measured']:.2f} / {_f(b['predicted'])} ({b['n']})"
             for b in fo["bands"]) + " |")
     L.append("\n### Spread over the held-out sessions (median [min, max])\n")
     names = [r["name"] for r in folds[0]["samples"]] if folds else []
@@ -367,7 +415,7 @@ def main(argv=None):
     ch_scale = checks(folds_scale)
     print(report(sessions, folds, folds_scale))
     print(f"\nconstants fitted on all {len(sessions)} sessions: " +
-          ", ".join(f"{c} {allk[c]:.3f}" for c in FITTED))
+          ", ".join(f"{c} {_f(allk[c], '.3f')}" for c in FITTED))
     print(f"height RMS >= {HEIGHT_BOUND_TEXEL}: {len(ch['height_failures'])} of {ch['n_session_samples']} "
           f"held-out samples: " + ", ".join(f"{a}/{b} {c:.3f}" for a, b, c in ch["height_failures"]))
     for label, c_ in (("all other sessions", ch), ("the other sessions of its scale", ch_scale)):
@@ -376,7 +424,7 @@ def main(argv=None):
               + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in c_["elevation_failures"]))
     for sc_ in sorted({scale_of(s) for s in sessions}):
         k_ = fit_constants([s for s in sessions if scale_of(s) == sc_])
-        print(f"constants fitted on the {sc_} sessions: " + ", ".join(f"{c} {k_[c]:.3f}" for c in FITTED))
+        print(f"constants fitted on the {sc_} sessions: " + ", ".join(f"{c} {_f(k_[c], '.3f')}" for c in FITTED))
     (out / "holdout.json").write_text(json.dumps({"sessions": [{k: v for k, v in s.items()} for s in sessions],
                                                   "folds": folds, "folds_same_scale": folds_scale,
                                                   "constants_all": allk, "constants_now": CURRENT,

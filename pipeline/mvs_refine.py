@@ -8,6 +8,7 @@ own height and the gradient of the score moves the heights. Units: heights in te
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -16,6 +17,27 @@ from twin.errors import RigTwinError
 
 from .grid import TexelGrid
 from .heightfield import grey_image
+
+
+# the refinement needs the grooves resolved: measured on the default scene's corduroy
+# (docs/experiments/grazing_geometry.md), 1.31 px per texel (1/4 scale and, after binning, full
+# scale) 0.537 -> 0.469 texel RMS for 1.3x the stereo's CPU, 0.65 px (1/8) 0.674 -> 0.671
+MVS_MIN_PX_PER_TEXEL = 1.0
+
+
+def stereo_px_per_texel(px_per_texel: float) -> float:
+    """The stereo's pixels per texel of its grid, from the camera's ``px_per_texel`` (texel spacing
+    x focal length in px / camera distance) as pipeline.process binds it: images binned by the
+    largest power of 2 that leaves at least a pixel per texel, or, under a pixel per texel, the
+    texel grid decimated by the largest power of 2 that leaves at most a pixel per stereo texel
+    (process.modeling_images and stereo_heights: 1.31 at 1/4 and, binned by 4, at full scale; 0.65
+    at 1/8 and, decimated by 2, at 1/16)."""
+    p = float(px_per_texel)
+    if not (math.isfinite(p) and p > 0):
+        raise RigTwinError(f"px per texel must be a positive number, got {px_per_texel}")
+    if p >= 1:
+        return p / 2 ** math.floor(math.log2(p))
+    return p * 2 ** math.floor(math.log2(1 / p))
 
 
 def _torch_project(P, R, t, K, dist):

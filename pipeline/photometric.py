@@ -90,6 +90,14 @@ PS_DEFAULTS = {
     # rectification, through each texture's texel Jacobian) when the process stage gives it, the
     # gain of no frequency over this (the noise bound; docs/experiments/grazing_geometry.md)
     "deblur_max_gain": 4.0,
+    # the light directions of the configurations passing the rules must span three dimensions: the
+    # smallest singular value of their unit vectors (light_spread) at least this. 1 / it is the
+    # normals' noise gain per unit of observation noise; 0.25 caps it at the 4 that deblur_max_gain
+    # allows the slopes (an assumption: the same bound on noise gain, not a measured one). Seen on
+    # the held-out geometry sessions (docs/experiments/geometry_holdout.md): fibonacci 6 x 6 passes 4
+    # configurations under only 2 lights (0.000: no texel was confident), fibonacci 8 x 8's 8 give
+    # 0.996, a random 20 of the thesis plan 0.513, a random 30 0.681
+    "min_light_spread": 0.25,
 }
 
 
@@ -110,6 +118,16 @@ def select_observations(light_dirs, view_dirs, opts) -> np.ndarray:
             continue
         keep.append(k)
     return np.asarray(keep, int)
+
+
+def light_spread(light_dirs) -> float:
+    """The smallest singular value of the unit light directions (N, 3): 0 when they span fewer
+    than three dimensions (fewer than 3 lights, or all in one plane through the origin)."""
+    L = np.asarray(light_dirs, float).reshape(-1, 3)
+    if len(L) < 3:
+        return 0.0
+    L = L / np.linalg.norm(L, axis=1, keepdims=True)
+    return float(np.linalg.svd(L, compute_uv=False)[-1])
 
 
 def _solve(I, W, L):
@@ -315,6 +333,14 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
                           f"{opts['min_view_elevation_deg']:g} deg, light >= {opts['min_light_elevation_deg']:g} deg, "
                           f"half vector outside {opts['specular_cone_deg']:g} deg of the zenith), need "
                           f"{opts['min_observations']}: the stereo heights are kept")
+        return out, info
+    spread = light_spread([L[k] for k in sel])
+    info["light_spread"] = spread
+    if spread < opts["min_light_spread"]:
+        info["reason"] = (f"the lights of the {sel.size} configurations passing the photometric-stereo rules span "
+                          f"{'fewer than three dimensions' if spread < 1e-6 else 'three dimensions poorly'} "
+                          f"(smallest singular value {spread:.3f}, need {opts['min_light_spread']:g}): the stereo "
+                          f"heights are kept")
         return out, info
     windows = [grid.sample_window(i) for i in range(len(grid.windows))] or [(slice(0, grid.ny), slice(0, grid.nx))]
     stacks = [np.empty((sel.size,) + (w[0].stop - w[0].start, w[1].stop - w[1].start), np.float32) for w in windows]

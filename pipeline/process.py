@@ -40,7 +40,7 @@ from pipeline.hdr import NoiseModel, estimate_noise, hdr_to_rgb, merge_stack, no
 from pipeline.heightfield import range_edge_check, reconstruct_height
 from pipeline.illumination import check_factor, fit_led_profile, reflectance_factor
 from pipeline.intrinsics import calibrate_intrinsics
-from pipeline.mvs_refine import refine_photoconsistency
+from pipeline.mvs_refine import MVS_MIN_PX_PER_TEXEL, refine_photoconsistency
 from pipeline.photometric import refine_btf_height
 from pipeline.process_options import ProcessOptions
 from pipeline.radiometry import Radiometry, calibrate_capture, delta_e_2000, fit_colour
@@ -54,10 +54,6 @@ from twin.planner.physical import load_physical
 from twin.planner.rig import load_rig
 
 VERSION = "0.1.0"
-# the multi-view refinement (pipeline.mvs_refine) needs the grooves resolved: measured on the default
-# scene's corduroy (docs/experiments/grazing_geometry.md), 1.31 px per texel (1/4 scale and, after
-# binning, full scale) 0.537 -> 0.469 texel RMS for 1.3x the stereo's CPU, 0.65 px (1/8) 0.674 -> 0.671
-MVS_MIN_PX_PER_TEXEL = 1.0
 TARGET_MAX_TILT_DEG = 60.0  # the planned handheld views tilt up to 50 deg (twin.planner.calibration_plan), plus the hand
 
 

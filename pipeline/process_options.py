@@ -54,7 +54,7 @@ class ProcessOptions:
     """None: off; 'pons_2007': the stereo heights of the samples whose relief is kept moved down the
     gradient of a multi-view matching score through the heightfield itself
     (pipeline.mvs_refine.refine_photoconsistency), when the stereo's images have a pixel per texel or
-    more (pipeline.process.MVS_MIN_PX_PER_TEXEL)"""
+    more (pipeline.mvs_refine.MVS_MIN_PX_PER_TEXEL)"""
     height_mvs_iterations: int = 100
     """gradient steps of the multi-view refinement (>= 1)"""
     height_refine: str | None = "photometric"

@@ -14,8 +14,7 @@ from twin.journal import JOURNAL, SESSION
 from twin.planner.calibration_plan import with_calibration_counts as calibration_overrides
 from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
 from twin.planner.plan_report import calibration_groups, write_plan
-from twin.planner.reliability import (PHOTOMETRIC_CONFIGURATIONS_NEEDED, parse_relief_mm, photometric_check,
-                                      relief_from_scene, reliability_report)
+from twin.planner.reliability import parse_relief_mm, relief_from_scene, reliability_report
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.planner.sampling import PATTERNS, make_pattern
 from twin.simulator.exposure import check_scene, parse_bracket
@@ -54,6 +53,10 @@ def add_parser(sub, name):
                    help="sweep every move again rather than reuse earlier runs' (twin.planner.arrival_cache, $RIGTWIN_CACHE)")
     p.add_argument("--relief-mm", help="expected RMS relief per holder slot, SLOT=MM,... (e.g. 1=0.15): the report "
                                        "predicts the lowest view elevation each sample registers to half a texel")
+    p.add_argument("--capture-scale", type=image_scale, default=1.0,
+                   help="twin sessions: the image scale 'rigtwin simulate --scale' will render at (default 1: the rig's "
+                        "camera); the stereo's pixels per texel, so which height refinements the process stage can run "
+                        "and the predicted height errors, depend on it")
     p.add_argument("--scene", help="twin scene YAML: check the exposure bracket on it (twin.simulator.exposure, OUT/exposure.json) "
                                    "and take the samples' relief from its truth (--relief-mm overrides a slot)")
 
@@ -93,9 +96,10 @@ def run(args) -> int:
 
     res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty(),
                     workers=args.workers, disk_cache=not args.no_cache)
-    reliability = _reliability(res, reliefs)
-    photometric = _photometric(res)
-    plan, details = write_plan(args.out, res, reliability=reliability, photometric=photometric)
+    design, design_rec = _design(res, rig, args.capture_scale)
+    reliability = _reliability(res, reliefs, design)
+    photometric = design_rec.pop("photometric")
+    plan, details = write_plan(args.out, res, reliability=reliability, photometric=photometric, design=design_rec)
     out = Path(args.out).resolve()
     tl = res.timeline
     print(f"{plan['n_configurations']} configurations ({plan['n_views']} views), "
@@ -116,8 +120,9 @@ def run(args) -> int:
     for r in reliability or []:
         print(f"reliable down to {r['predicted_reliable_min_elevation_deg']:.0f} deg (predicted): {r['name']}, "
               f"relief {r['relief_rms_mm']:.3f} mm RMS", file=sys.stderr)
-        if r["warning"]:
-            print(f"warning: {r['warning']}", file=sys.stderr)
+        for w in (r["warning"], r["height_warning"]):
+            if w:
+                print(f"warning: {w}", file=sys.stderr)
     if photometric["warning"]:
         print(f"warning: {photometric['warning']}", file=sys.stderr)
     if args.scene:
@@ -149,26 +154,24 @@ def _reliefs(args, rig):
     return reliefs, names, phys
 
 
-def _reliability(res, reliefs):
-    """twin.planner.reliability's per-slot prediction (None without --scene or --relief-mm)."""
+def _reliability(res, reliefs, design):
+    """twin.planner.reliability's per-slot prediction on ``design`` (None without --scene or --relief-mm)."""
     if reliefs is None:
         return None
     reliefs, names, phys = reliefs
     views = [res.configurations[i].view_dir for i in res.order]
-    return reliability_report(views, reliefs, phys.texel_spacing, names)
+    return reliability_report(views, reliefs, phys.texel_spacing, names, design)
 
 
-def _photometric(res):
-    """How many of the plan's configurations pass the photometric refinement's rules
-    (pipeline.photometric.select_observations at PS_DEFAULTS, on the planned directions), against
-    twin.planner.reliability.PHOTOMETRIC_CONFIGURATIONS_NEEDED."""
-    from pipeline.photometric import PS_DEFAULTS, select_observations  # lazy: the pipeline's rules, for this count only
+def _design(res, rig, scale):
+    """What the process stage can do with the plan's configurations at image ``scale``
+    (pipeline.capture_design: the photometric refinement's rules and the stereo's px per texel)."""
+    from pipeline.capture_design import capture_design  # lazy: the pipeline's rules, for this check only
 
+    p = Path(rig.source).resolve().parent / "physical.yaml"
+    phys = load_physical(p if p.is_file() else DEFAULT_PHYSICAL)
     cfgs = [res.configurations[i] for i in res.order]
-    n = int(select_observations([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], PS_DEFAULTS).size)
-    rules = (f"view >= {PS_DEFAULTS['min_view_elevation_deg']:g} deg, light >= {PS_DEFAULTS['min_light_elevation_deg']:g} "
-             f"deg, half vector outside {PS_DEFAULTS['specular_cone_deg']:g} deg of the zenith")
-    return photometric_check(n, len(cfgs), PHOTOMETRIC_CONFIGURATIONS_NEEDED, rules)
+    return capture_design([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], rig, phys.texel_spacing, scale)
 
 
 def exposure_check(args, rig, plan, out):

@@ -19,13 +19,13 @@ RELIEF = {"shantung": 0.13, "corduroy": 0.75, "cotton": 0.09, "leather": 0.235}
 ELEV = [81.0, 66.0, 52.0, 40.0, 30.0, 20.0, 12.0, 6.0]
 
 
-def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0) -> dict:
+def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL_DESIGN) -> dict:
     """An evaluate JSON's samples and height_rms_texel_per_sample made from the model itself:
     height error = height_scale x the model's, registration per view = the model's (+ noise)."""
     rng = np.random.default_rng(seed)
     samples, heights = [], []
     for name, r in RELIEF.items():
-        h = height_scale * gh.predict_height_err(r, k)
+        h = height_scale * gh.predict_height_err(r, k, design)
         reg = gh.predict_registration(ELEV, h, k) * (1 + noise * rng.standard_normal(len(ELEV)))
         samples.append({"name": name, "by_configuration": [{"view_elevation_deg": e, "registration_rms_texel": float(x)}
                                                           for e, x in zip(ELEV, reg)]})
@@ -42,6 +42,12 @@ def test_model_matches_reliability_module():
         assert gh.predict_height_err(r, gh.CURRENT) == pytest.approx(rel.predicted_height_error_texel(r), abs=1e-12)
         assert gh.predict_reliable(r, gh.CURRENT) == pytest.approx(rel.predicted_reliable_min_elevation_deg(r),
                                                                    abs=1e-9)
+    for d in (rel.Design(False, False), rel.Design(True, False), rel.Design(False, True)):
+        for r in (0.05, 0.235, 0.75):
+            assert gh.height_path(r, gh.CURRENT, d) == rel.height_path(r, d)
+            assert gh.predict_height_err(r, gh.CURRENT, d) == pytest.approx(rel.predicted_height_error_texel(r, d))
+            assert gh.predict_reliable(r, gh.CURRENT, d) == pytest.approx(
+                rel.predicted_reliable_min_elevation_deg(r, design=d), abs=1e-9)
     np.testing.assert_allclose(gh.predict_registration(ELEV, 0.2, gh.CURRENT),
                                rel.predicted_registration_texel(ELEV, 0.2), rtol=1e-12)
 
@@ -118,3 +124,31 @@ def test_group_folds_fit_within_the_group():
     # each group's relation is recovered from its own sessions only
     assert by["s0"]["constants"]["HEIGHT_ERROR_FRACTION"] == pytest.approx(k0["HEIGHT_ERROR_FRACTION"], abs=1e-9)
     assert by["s2"]["constants"]["HEIGHT_ERROR_FRACTION"] == pytest.approx(2 * k0["HEIGHT_ERROR_FRACTION"], abs=1e-9)
+
+
+def test_paths_fit_their_own_constants():
+    """A session whose design refines nothing ('stereo' and 'plane' heights) fits
+    STEREO_ERROR_FRACTION only; a fold without such a session predicts nothing for one (its
+    constant is not borrowed from the module, which was set on these very sessions)."""
+    truth = dict(gh.CURRENT, HEIGHT_ERROR_FRACTION=0.42, STEREO_ERROR_FRACTION=0.85)
+    none = rel.Design(photometric=False, multiview=False)
+    sessions = [session(f"s{i}", synthetic_eval(truth, seed=i)) for i in range(3)]
+    for i in (3, 4):
+        s = session(f"s{i}", synthetic_eval(truth, seed=i, design=none))
+        s["design_model"] = none
+        sessions.append(s)
+    k = gh.fit_constants(sessions)
+    assert k["HEIGHT_ERROR_FRACTION"] == pytest.approx(0.42, abs=1e-9)
+    assert k["STEREO_ERROR_FRACTION"] == pytest.approx(0.85, abs=1e-9)
+    # the 'plane' samples (error = relief) do not enter the shallow fit: it is the refined sessions' own
+    assert gh.fit_constants(sessions[:3])["SHALLOW_ERROR_FRACTION"] == k["SHALLOW_ERROR_FRACTION"]
+    by = {fo["held_out"]: fo for fo in gh.loo(sessions)}
+    rows = {r["name"]: r for r in by["s3"]["samples"]}
+    assert rows["corduroy"]["path"] == "stereo" and rows["leather"]["path"] == "plane"
+    # within the 2 deg that the fitted gain and pose floor leave (test_known_relation_recovered)
+    assert rows["corduroy"]["gap_deg"] < 2.0 and rows["leather"]["gap_deg"] < 2.0
+    alone = gh.loo(sessions[:3] + sessions[3:4])
+    held = {r["name"]: r for r in alone[-1]["samples"]}
+    assert alone[-1]["constants"]["STEREO_ERROR_FRACTION"] is None
+    assert held["corduroy"]["reliable_predicted"] is None and held["corduroy"]["gap_deg"] is None
+    assert held["leather"]["height_err_predicted"] == pytest.approx(RELIEF["leather"])  # the plane needs no fit

@@ -43,6 +43,7 @@ from pipeline.btf import dataset as btf_dataset
 from pipeline.btf.fit import fit_btf
 from pipeline.btf.render_model import load_render_model
 from pipeline.btf_io import read_manifest
+from pipeline.capture_design import capture_design
 from pipeline.evaluate import EVAL_KEYS, evaluate, write_eval
 from pipeline.grid import TexelGrid
 from pipeline.process import process
@@ -355,14 +356,17 @@ def stage_plan(s: Settings):
         res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
         rel = relief_from_scene(load_scene(s.scene), rig)
         pp = Path(rig.source).resolve().parent / "physical.yaml"
-        reliability = reliability_report([res.configurations[i].view_dir for i in res.order],
-                                         {k: v[1] for k, v in rel.items()},
-                                         load_physical(pp if pp.is_file() else DEFAULT_PHYSICAL).texel_spacing,
-                                         {k: v[0] for k, v in rel.items()})
-        for r in reliability:
-            if r["warning"]:
-                s.log(f"warning: {r['warning']}")
-        plan, _ = write_plan(d, res, reliability=reliability)
+        spacing = load_physical(pp if pp.is_file() else DEFAULT_PHYSICAL).texel_spacing
+        cfgs = [res.configurations[i] for i in res.order]
+        # what the process stage can do with the protocol on the rig's camera (scale 1), not the preset's
+        design, design_rec = capture_design([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], rig, spacing)
+        reliability = reliability_report([c.view_dir for c in cfgs], {k: v[1] for k, v in rel.items()}, spacing,
+                                         {k: v[0] for k, v in rel.items()}, design)
+        photometric = design_rec.pop("photometric")
+        for w in [w for r in reliability for w in (r["warning"], r["height_warning"])] + [photometric["warning"]]:
+            if w:
+                s.log(f"warning: {w}")
+        plan, _ = write_plan(d, res, reliability=reliability, photometric=photometric, design=design_rec)
         return {"n_configurations": plan["n_configurations"]}
 
     return run_stage("plan", s.out, inputs, work, lambda d: sha256_files([d / "plan.json", d / "trajectory.npz"]), s.log)

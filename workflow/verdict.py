@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from twin.planner.reliability import HEIGHT_BOUND_TEXEL
 from twin.simulator.scene import DEFAULT_SCENE
 
 ORDER = {"pass": 0, "limited": 0, "warn": 1, "fail": 2}
@@ -181,6 +182,11 @@ def reliability_checks(plan: dict) -> list:
                          (f"{r['fraction_below']:.0%} of the configurations view lower, where its registration is "
                           f"predicted over half a texel (relief {r['relief_rms_mm']:.3f} mm RMS): drop or accept them"
                           ) if below else "every view above it"))
+        if "height_warning" in r:  # plans from before the design-aware model have no height check
+            h = r["predicted_height_error_texel"]
+            out.append(check(f"height_design.{r['name']}", f"{r['name']}: height error the design allows", h,
+                             "warn" if r["height_warning"] else "pass", f"<= {HEIGHT_BOUND_TEXEL:g} texel RMS (predicted)", "texel",
+                             r["height_warning"] or f"{r.get('height_path', 'refined')} heights"))
     return out
 
 

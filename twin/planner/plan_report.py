@@ -258,7 +258,8 @@ def report_html(res, plan, details) -> str:
     if details.get("tightest_picture"):
         imgs += (f'<h2>Tightest moment</h2><p>{escape(details["tightest_picture"])}</p>'
                  '<p><img src="tightest.png" alt="rig at its smallest clearance"></p>')
-    warns = ([warn] if warn else []) + [r["warning"] for r in details.get("reliability") or [] if r["warning"]]
+    warns = ([warn] if warn else []) + [w for r in details.get("reliability") or []
+                                        for w in (r["warning"], r.get("height_warning")) if w]
     if (details.get("photometric") or {}).get("warning"):
         warns.append(details["photometric"]["warning"])
     banner = "".join(f'<p style="color:#b00;font-weight:bold">{escape(w)}</p>' for w in warns)
@@ -280,23 +281,28 @@ def reliability_html(rel) -> str:
     """The per-sample prediction of twin.planner.reliability as a table (empty without one)."""
     if not rel:
         return ""
-    head = ("sample", "relief RMS (mm)", "predicted height error (texel)", "reliable down to (deg)",
-            "configurations below")
-    rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", f"{r['predicted_height_error_texel']:.2f}",
-               f"{r['predicted_reliable_min_elevation_deg']:.0f}",
+    head = ("sample", "relief RMS (mm)", "heights (process stage)", "predicted height error (texel)",
+            "reliable down to (deg)", "configurations below")
+    rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", escape(r.get("height_path", "refined")),
+               f"{r['predicted_height_error_texel']:.2f}", f"{r['predicted_reliable_min_elevation_deg']:.0f}",
                f"{r['configurations_below']} ({r['fraction_below']:.0%})") for r in rel)
     return ("<h2>Registration reliability (predicted)</h2><p>Lowest view elevation at which each sample's "
-            "texture registers to half a texel, from its expected relief (twin.planner.reliability).</p>"
+            "texture registers to half a texel, from its expected relief and what the process stage can do "
+            "with this design (twin.planner.reliability; heights: 'refined' or 'shallow refined' where a "
+            "refinement runs, 'stereo' or 'plane' where none can).</p>"
             + table(rows, head=head))
 
 
-def write_plan(out_dir, res, reliability=None, photometric=None):
+def write_plan(out_dir, res, reliability=None, photometric=None, design=None):
+    """``photometric``: twin.planner.reliability.photometric_check's record; ``design``:
+    pipeline.capture_design's record (scale, the stereo's px per texel)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     plan = plan_json(res)
     details = details_json(res)
     details["reliability"] = reliability
     details["photometric"] = photometric
+    details["capture_design"] = design
     write_trajectory(out / "trajectory.npz", res)
     for name, data in figures(res).items():
         fileio.write_bytes(out / name, data)

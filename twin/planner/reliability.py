@@ -10,6 +10,10 @@ on a glossy one), so the lowest elevation at which a sample still registers to
     height_err  = max(HEIGHT_ERROR_FLOOR_TEXEL, f * relief_rms), f = HEIGHT_ERROR_FRACTION when
                   relief_rms > RELIEF_KEPT_TEXEL (the stereo keeps it), else SHALLOW_ERROR_FRACTION
                   (the stereo's plane, refined by the textures' shading where the sample is matte)
+                  -- for a design the process stage can refine (``Design``). Where it cannot:
+                  f = STEREO_ERROR_FRACTION for a kept relief with neither the photometric nor
+                  the multi-view refinement, and height_err = relief_rms for a shallow sample
+                  without the photometric one (the stereo's plane, exactly)
     registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (REGISTRATION_GAIN * height_err / tan e)^2)
     reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
 
@@ -22,6 +26,7 @@ or the twin's truth when planning with a scene. Units: degrees and millimetres a
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -53,12 +58,42 @@ SHALLOW_ERROR_FRACTION = 0.55    # of a relief the stereo drops (the photometric
 HEIGHT_ERROR_FLOOR_TEXEL = 0.12  # a shallow glossy sample keeps the plane (shantung: 0.131)
 REGISTRATION_GAIN = 0.9
 POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intrinsics): 0.04-0.09 texel
+# a kept relief that neither refinement reaches keeps the stereo's error: measured on the held-out
+# geometry sessions at 1/8 (docs/experiments/geometry_holdout.md; fibonacci 6 x 6: the corduroy's
+# 0.673 of 0.747 texel, 0.90; the fit over its sessions is in that file)
+STEREO_ERROR_FRACTION = 0.90
+HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: the plan warns above it
 
 
-def predicted_height_error_texel(relief_rms_texel: float) -> float:
+@dataclass(frozen=True)
+class Design:
+    """Which height refinements the process stage can run on a capture's design, known before
+    the capture (pipeline.capture_design counts with the pipeline's own rules: the planner imports
+    no pipeline). ``why_not``: one phrase per refinement the design cannot have."""
+    photometric: bool = True   # enough configurations pass its rules and their lights span 3 dimensions
+    multiview: bool = True     # the stereo's images have the pixels per texel the multi-view refinement needs
+    why_not: tuple = ()
+
+
+FULL_DESIGN = Design()  # both refinements: what the constants above were fitted on
+
+
+def height_path(relief_rms_texel: float, design: Design = FULL_DESIGN) -> str:
+    """What the process stage does to a sample of this relief: 'refined' (kept by the stereo and
+    refined), 'stereo' (kept, refined by neither), 'shallow refined' (the stereo's plane refined
+    by the textures' shading), 'plane' (the stereo's plane, no photometric refinement)."""
+    if relief_rms_texel > RELIEF_KEPT_TEXEL:
+        return "refined" if design.photometric or design.multiview else "stereo"
+    return "shallow refined" if design.photometric else "plane"
+
+
+def predicted_height_error_texel(relief_rms_texel: float, design: Design = FULL_DESIGN) -> float:
     if not (math.isfinite(relief_rms_texel) and relief_rms_texel >= 0):
         raise RigTwinError(f"relief must be a finite number >= 0 texel, got {relief_rms_texel}")
-    frac = HEIGHT_ERROR_FRACTION if relief_rms_texel > RELIEF_KEPT_TEXEL else SHALLOW_ERROR_FRACTION
+    path = height_path(relief_rms_texel, design)
+    if path == "plane":
+        return float(relief_rms_texel)
+    frac = {"refined": HEIGHT_ERROR_FRACTION, "stereo": STEREO_ERROR_FRACTION}.get(path, SHALLOW_ERROR_FRACTION)
     return max(HEIGHT_ERROR_FLOOR_TEXEL, frac * relief_rms_texel)
 
 
@@ -68,10 +103,11 @@ def predicted_registration_texel(elevation_deg, height_err_texel) -> np.ndarray:
         return np.hypot(POSE_FLOOR_TEXEL, REGISTRATION_GAIN * height_err_texel / np.tan(e))
 
 
-def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRATION_BOUND_TEXEL) -> float:
+def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRATION_BOUND_TEXEL,
+                                         design: Design = FULL_DESIGN) -> float:
     """The elevation (deg) where ``predicted_registration_texel`` reaches ``bound``; 90 when even
     the zenith does not meet it."""
-    h = predicted_height_error_texel(relief_rms_texel)
+    h = predicted_height_error_texel(relief_rms_texel, design)
     room = bound ** 2 - POSE_FLOOR_TEXEL ** 2
     if room <= 0:
         return 90.0
@@ -108,27 +144,34 @@ def relief_from_scene(scene, rig) -> dict:
             for s in scene.samples}
 
 
-def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: dict | None = None) -> list:
-    """Per slot of ``reliefs`` ({slot: metres}): the predicted height error and reliable minimum
-    elevation, and how many of the configurations (view directions, world frame) view below it,
-    with a one-line warning when any does."""
+def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: dict | None = None,
+                       design: Design = FULL_DESIGN) -> list:
+    """Per slot of ``reliefs`` ({slot: metres}): the predicted height error (and the process
+    stage's path to it on ``design``) and reliable minimum elevation, and how many of the
+    configurations (view directions, world frame) view below it, with a one-line warning when any
+    does, and another when the height error is predicted over HEIGHT_BOUND_TEXEL."""
     if not texel_spacing_m > 0:
         raise RigTwinError(f"texel spacing must be > 0 m, got {texel_spacing_m}")
     el = np.degrees(np.arcsin(np.clip([np.asarray(v, float)[2] for v in view_dirs], -1, 1)))
     out = []
     for slot in sorted(reliefs):
         r_tex = reliefs[slot] / texel_spacing_m
-        e_min = predicted_reliable_min_elevation_deg(r_tex)
+        e_min = predicted_reliable_min_elevation_deg(r_tex, design=design)
+        h = predicted_height_error_texel(r_tex, design)
         below = int(np.sum(el < e_min))
         name = (names or {}).get(slot, f"slot {slot}")
         rec = {"slot": slot, "name": name, "relief_rms_mm": reliefs[slot] * 1e3, "relief_rms_texel": r_tex,
-               "predicted_height_error_texel": predicted_height_error_texel(r_tex),
+               "predicted_height_error_texel": h, "height_path": height_path(r_tex, design),
                "predicted_reliable_min_elevation_deg": e_min, "configurations_below": below,
-               "fraction_below": below / len(el) if len(el) else 0.0, "warning": None}
+               "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None}
         if below:
             rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) view below "
                               f"{e_min:.0f} deg, where registration is predicted over {REGISTRATION_BOUND_TEXEL} texel "
                               f"(relief {rec['relief_rms_mm']:.3f} mm RMS)")
+        if h > HEIGHT_BOUND_TEXEL:
+            why = "; ".join(design.why_not) or "the refined error of this relief"
+            rec["height_warning"] = (f"{name}: height error predicted {h:.2f} texel RMS, over {HEIGHT_BOUND_TEXEL} "
+                                     f"(relief {r_tex:.2f} texel, {rec['height_path']}): {why}")
         out.append(rec)
     return out
 
@@ -140,16 +183,27 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
 PHOTOMETRIC_CONFIGURATIONS_NEEDED = 4
 
 
-def photometric_check(n_passing: int, n_configurations: int, needed: int, rules: str = "") -> dict:
+def photometric_check(n_passing: int, n_configurations: int, needed: int, rules: str = "",
+                      light_spread: float | None = None, min_light_spread: float = 0.0) -> dict:
     """The design against the photometric refinement before the capture: ``n_passing`` of the
     plan's ``n_configurations`` pass pipeline.photometric's rules (counted by the caller with
     pipeline.photometric.select_observations on the plan's directions: the planner imports no
-    pipeline); a one-line warning when fewer than ``needed`` do."""
+    pipeline), their lights' ``light_spread`` (pipeline.photometric.light_spread); a one-line
+    warning when fewer than ``needed`` pass or their lights span 3 dimensions less than
+    ``min_light_spread``. ``ok``: the refinement can run."""
     n, total, need = int(n_passing), int(n_configurations), int(needed)
-    rec = {"configurations_passing": n, "configurations": total, "needed": need, "rules": rules, "warning": None}
+    rec = {"configurations_passing": n, "configurations": total, "needed": need, "rules": rules,
+           "light_spread": light_spread, "min_light_spread": min_light_spread, "ok": True, "why_not": None,
+           "warning": None}
     if n < need:
-        rec["warning"] = (f"{n} of {total} configurations pass the photometric refinement's rules"
-                          + (f" ({rules})" if rules else "") + f", under the {need} it needs: the samples' "
-                          "heights stay the stereo's (a shallow sample its plane), so their height error and "
-                          "reliable elevation are worse than predicted")
+        rec["why_not"] = (f"{n} of {total} configurations pass the photometric refinement's rules"
+                          + (f" ({rules})" if rules else "") + f", under the {need} it needs")
+    elif light_spread is not None and light_spread < min_light_spread:
+        rec["why_not"] = (f"the lights of the {n} configurations passing the photometric refinement's rules span "
+                          f"{'only a plane' if light_spread < 1e-6 else 'three dimensions poorly'} (smallest "
+                          f"singular value {light_spread:.3f}, under the {min_light_spread:g} it needs)")
+    if rec["why_not"]:
+        rec["ok"] = False
+        rec["warning"] = (rec["why_not"] + ": the samples' heights stay the stereo's (a shallow sample its "
+                          "plane), so their height error and reliable elevation are worse than with it")
     return rec

@@ -1,0 +1,53 @@
+"""What the process stage will be able to do with a capture's design, known before the capture.
+
+The plan (``rigtwin plan``, ``rigtwin validate``) predicts each sample's height error and reliable
+view elevation (twin.planner.reliability); how good they are depends on which height refinements
+the process stage can run on the design, decided here by the pipeline's own rules on the planned
+directions and the rig's camera:
+
+- the photometric refinement (pipeline.photometric.refine_btf_height): at least
+  PS_DEFAULTS["min_observations"] configurations pass ``select_observations`` and their lights
+  span three dimensions (``light_spread`` >= PS_DEFAULTS["min_light_spread"]);
+- the multi-view refinement (pipeline.mvs_refine): the stereo's images have
+  MVS_MIN_PX_PER_TEXEL or more pixels per texel (``stereo_px_per_texel`` of the camera's nominal
+  pixels per texel: texel spacing x focal length / pixel pitch x image scale / camera distance).
+
+``scale`` is the image scale of a twin session (``rigtwin simulate --scale``): 1 is the rig's camera.
+"""
+from __future__ import annotations
+
+from pipeline.mvs_refine import MVS_MIN_PX_PER_TEXEL, stereo_px_per_texel
+from pipeline.photometric import PS_DEFAULTS, light_spread, select_observations
+from twin.errors import RigTwinError
+from twin.planner.reliability import Design, photometric_check
+
+PS_RULES = (f"view >= {PS_DEFAULTS['min_view_elevation_deg']:g} deg, light >= {PS_DEFAULTS['min_light_elevation_deg']:g} "
+            f"deg, half vector outside {PS_DEFAULTS['specular_cone_deg']:g} deg of the zenith")
+
+
+def nominal_px_per_texel(rig, texel_spacing_m: float, scale: float = 1.0) -> float:
+    """Pixels per texel of the rig's camera at its arm's distance, from the lens and the pitch (the
+    calibrated focal length differs by the focus; pipeline.process uses the calibrated one)."""
+    if not (scale > 0 and texel_spacing_m > 0):
+        raise RigTwinError(f"scale and texel spacing must be > 0, got {scale}, {texel_spacing_m}")
+    cam = rig.camera
+    return texel_spacing_m * cam.focal_length / cam.pixel_pitch * scale / rig.arms["camera"].distance
+
+
+def capture_design(light_dirs, view_dirs, rig, texel_spacing_m: float, scale: float = 1.0) -> tuple:
+    """(twin.planner.reliability.Design, record): the record holds the photometric check
+    (reliability.photometric_check: its count, spread, warning) and the stereo's pixels per texel."""
+    sel = select_observations(light_dirs, view_dirs, PS_DEFAULTS)
+    spread = light_spread([light_dirs[k] for k in sel])
+    photo = photometric_check(sel.size, len(light_dirs), PS_DEFAULTS["min_observations"], PS_RULES,
+                              light_spread=spread, min_light_spread=PS_DEFAULTS["min_light_spread"])
+    px = nominal_px_per_texel(rig, texel_spacing_m, scale)
+    spx = stereo_px_per_texel(px)
+    mvs_ok = spx >= MVS_MIN_PX_PER_TEXEL
+    why = [photo["why_not"]] if photo["why_not"] else []
+    if not mvs_ok:
+        why.append(f"{spx:.2f} px per texel in the stereo's images at image scale {scale:g}, under the "
+                   f"{MVS_MIN_PX_PER_TEXEL:g} the multi-view refinement needs")
+    rec = {"scale": scale, "photometric": photo, "px_per_texel": px, "stereo_px_per_texel": spx,
+           "mvs_min_px_per_texel": MVS_MIN_PX_PER_TEXEL, "multiview": mvs_ok}
+    return Design(photometric=photo["ok"], multiview=mvs_ok, why_not=tuple(why)), rec
