@@ -299,7 +299,7 @@ def fuse_nehab_2005(h_stereo, p, q, ok, lam=0.05, smooth=1e-3):
 
 
 def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observations=200, blur=None, rig=None,
-                      **options):
+                      relief_kept=None, **options):
     """Heights of every sample window of ``grid`` refined by the BTF's own textures: robust
     photometric stereo (``woodham_1980_robust``) on the configurations that pass its rules (at
     most ``max_observations``, spread over the light directions by farthest-point sampling: grey
@@ -311,11 +311,24 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
     texel is then fitted with its own light directions from the records' commanded joints
     (pipeline.illumination.texel_light_directions at the texel's stereo height), not the binned
     ones (which differ by up to the rays' spread over the holder, 4.8 deg at 757 mm).
+    ``relief_kept``: None, or per window whether the stereo kept its relief (the stereo's own
+    selection, pipeline.heightfield); a window whose relief was kept is fused at full weight
+    whatever its residual: the residual's weight guards a sample whose relief the normals alone
+    would make (the glossy shantung, which the stereo gives the plane, made worse by them), and a
+    kept relief's grooves raise the residual by their shadows while the normals still carry them.
+    On the held-out geometry sessions (docs/experiments/geometry_holdout.md) the corduroy at full
+    weight against its residual's weight: fibonacci 8x8 at 1/4 0.267 against 0.337 texel RMS
+    (weight 0.58), a random 30 of the thesis plan at 1/8 0.453 against 0.529 (0.62), from the
+    same stereo heights.
     Returns (refined height (ny, nx) float32, record for the manifest: per window the
     configurations used, the confident fraction, the residual, the normals' weight
     ``normal_weight`` (1: the fused heights, 0: the stereo's, between: that blend of the two), the
     blur divided out and the reason when a window kept its stereo heights)."""
     opts = dict(PS_DEFAULTS, **options)
+    n_windows = len(grid.windows) or 1
+    kept = list(relief_kept) if relief_kept is not None else [None] * n_windows
+    if len(kept) != n_windows:
+        raise RigTwinError(f"photometric refinement: relief_kept has {len(kept)} entries for {n_windows} windows")
     recs = [r for r in manifest["configurations"] if r.get("name")]
     L = [np.asarray(r["light_dir"], float) for r in recs]
     V = [np.asarray(r["view_dir"], float) for r in recs]
@@ -326,7 +339,8 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
     r_mid, r_f = opts["max_residual_rel"], opts["residual_band_factor"]
     info = {"method": "woodham_1980_robust + fuse_nehab_2005", "lambda": lam, "options": opts,
             "normal_weight_rule": (f"1 up to a residual of {r_mid / r_f:.2%}, 0 from {r_mid * r_f:.2%}, smoothstep "
-                                   f"in log residual between (pipeline.photometric.normal_weight)"),
+                                   f"in log residual between (pipeline.photometric.normal_weight); 1 where the stereo "
+                                   f"kept the relief"),
             "configurations": [int(recs[k]["id"]) for k in sel], "windows": []}
     if sel.size < opts["min_observations"]:
         info["reason"] = (f"{sel.size} of {len(recs)} configurations pass the photometric-stereo rules (view >= "
@@ -353,7 +367,7 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
     if rig is not None and not all("joints" in recs[k] for k in sel):
         rig = None  # a manifest without the commanded joints: the binned directions
     pts = grid.points(height) if rig is not None else None
-    for st, w in zip(stacks, windows):
+    for st, w, kept_w in zip(stacks, windows, kept):
         tl = None
         if rig is not None:
             tl = np.stack([texel_light_directions(pts[w], recs[k]["joints"], rig) for k in sel]).astype(np.float32)
@@ -367,8 +381,10 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
             rec["reason"] = ps["reason"] or f"normals confident on {ps['ok'].mean():.0%} of the texels: stereo kept"
             info["windows"].append(rec)
             continue
-        wgt = normal_weight(resid, r_mid, r_f)
+        wgt = 1.0 if kept_w else normal_weight(resid, r_mid, r_f)
         rec["normal_weight"] = wgt
+        if kept_w:
+            rec["weight_rule"] = "the stereo kept this sample's relief: full weight"
         if wgt == 0.0:
             rec["reason"] = (f"the Lambertian fit leaves {resid:.1%} of the observations (median over the texels), "
                              f"normal weight 0 from {r_mid * r_f:.1%}: the normals carry the sample's gloss, stereo kept")

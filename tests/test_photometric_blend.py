@@ -4,6 +4,7 @@ with its residual (pipeline.photometric.refine_btf_height, normal_weight). Synth
 one known relief whose shading carries a sheen of controlled amplitude (the fit's residual
 follows it, 2.7 % to 9.5 %), the stereo a flattened copy of the truth; no rendering."""
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,6 +60,9 @@ def sweep(tmp_path_factory):
     blend, info = refine_btf_height(d, man, h0, grid)
     old, info_old = refine_btf_height(d, man, h0, grid, residual_band_factor=1.0)
     full, _ = refine_btf_height(d, man, h0, grid, max_residual_rel=10.0)
+    # the stereo kept every other window's relief: those at full weight whatever their residual
+    kept_flags = [i % 2 == 0 for i in range(K)]
+    kept, info_kept = refine_btf_height(d, man, h0, grid, relief_kept=kept_flags)
     win = [np.s_[:, i * NX:(i + 1) * NX] for i in range(K)]
 
     def rms(x):
@@ -67,7 +71,7 @@ def sweep(tmp_path_factory):
             "info_old": info_old, "resid": np.array([w["residual_rel_median"] for w in info["windows"]]),
             "weight": np.array([w["normal_weight"] for w in info["windows"]]),
             "e_blend": np.array(rms(blend)), "e_old": np.array(rms(old)), "e_full": np.array(rms(full)),
-            "e_stereo": rms(h0)[0]}
+            "e_stereo": rms(h0)[0], "kept": kept, "kept_flags": kept_flags, "info_kept": info_kept}
 
 
 def test_the_weight_is_continuous_monotone_and_spans_the_measured_band():
@@ -142,3 +146,19 @@ def test_the_height_error_has_no_cliff_where_the_old_gate_jumped(sweep):
     # last windows of the sweep (weights 0.99 and 0.04) within a tenth of the way from their ends
     ef, es = sweep["e_full"], sweep["e_stereo"]
     assert abs(e[1] - ef[1]) < 0.1 * (es - ef[1]) and es - e[-2] < 0.1 * (es - ef[-2])
+
+
+def test_a_kept_relief_is_fused_at_full_weight(sweep):
+    """Windows whose relief the stereo kept get the normals at weight 1 (the fused heights exactly),
+    the others the residual's weight, as without the flags."""
+    for i, (w, flag) in enumerate(zip(sweep["win"], sweep["kept_flags"])):
+        rec = sweep["info_kept"]["windows"][i]
+        if flag:
+            assert rec["normal_weight"] == 1.0 and "kept" in rec["weight_rule"]
+            np.testing.assert_array_equal(sweep["kept"][w], sweep["full"][w])
+        else:
+            assert rec["normal_weight"] == sweep["weight"][i] and "weight_rule" not in rec
+            np.testing.assert_array_equal(sweep["kept"][w], sweep["blend"][w])
+    with pytest.raises(RigTwinError, match="relief_kept has 1 entries"):
+        refine_btf_height(Path("."), {"configurations": []}, sweep["h0"], TexelGrid(0.0, 0.0, 1e-4, 8, 8, ((0, 4, 0, 4), (4, 8, 4, 8))),
+                          relief_kept=[True])
