@@ -5,11 +5,14 @@ Reads OUT/sessions.json and each session's eval.json and btf/manifest.json
 twin.planner.reliability are fitted on the other sessions as benchmarks/reliability_fit.py fits
 them:
 
-- HEIGHT_ERROR_FRACTION: the mean height error / relief of the samples whose relief exceeds
-  RELIEF_KEPT_TEXEL (not fitted: the one sample above it, the corduroy, and the three below
-  leave it anywhere between 0.24 and 0.74 texel);
+- per height path (twin.planner.reliability.height_path: which refinements the session's design
+  allows, pipeline.capture_design, and whether the stereo keeps the relief) its fraction, the
+  mean height error / relief of the samples that took it: HEIGHT_ERROR_FRACTION (kept, both
+  refinements), LOWRES_ERROR_FRACTION (kept, photometric under a pixel per texel),
+  STEREO_ERROR_FRACTION (kept, neither), LOWRES_SHALLOW_ERROR_FRACTION; a shallow sample without
+  the photometric refinement keeps the plane (error = relief, nothing fitted);
 - SHALLOW_ERROR_FRACTION and HEIGHT_ERROR_FLOOR_TEXEL: least squares of max(floor, f relief)
-  against the height error of the samples at or below RELIEF_KEPT_TEXEL (a grid search);
+  against the height error of the shallow refined samples (a grid search);
 - REGISTRATION_GAIN: registration on height_err / tan(view elevation), views below 60 deg,
   through the origin (reliability_fit.fit_registration_gain);
 - POSE_FLOOR_TEXEL: the registration of the views at or above 75 deg with the fitted height
@@ -54,49 +57,33 @@ HEIGHT_BOUND_TEXEL = 0.3      # issue 38's bound on every default sample's heigh
 ELEVATION_TOLERANCE_DEG = 5.0  # issue 38's bound on predicted against measured reliable elevation
 POSE_BAND_DEG = 75.0
 
-CURRENT = {"RELIEF_KEPT_TEXEL": rel.RELIEF_KEPT_TEXEL, "HEIGHT_ERROR_FRACTION": rel.HEIGHT_ERROR_FRACTION,
-           "STEREO_ERROR_FRACTION": rel.STEREO_ERROR_FRACTION, "SHALLOW_ERROR_FRACTION": rel.SHALLOW_ERROR_FRACTION,
-           "HEIGHT_ERROR_FLOOR_TEXEL": rel.HEIGHT_ERROR_FLOOR_TEXEL, "REGISTRATION_GAIN": rel.REGISTRATION_GAIN,
-           "POSE_FLOOR_TEXEL": rel.POSE_FLOOR_TEXEL}
-FITTED = ("HEIGHT_ERROR_FRACTION", "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "HEIGHT_ERROR_FLOOR_TEXEL",
-          "REGISTRATION_GAIN", "POSE_FLOOR_TEXEL")
+CURRENT = rel.constants()
+FITTED = tuple(n for n in rel.CONSTANT_NAMES if n not in ("RELIEF_KEPT_TEXEL", "MULTIVIEW_ERROR_FRACTION"))
 FULL = rel.FULL_DESIGN
-# the folds start from the constants fitted before issue 38 (q4, q4b: docs/experiments/grazing_geometry.md)
-# for what a fold's sessions have no data on; STEREO_ERROR_FRACTION came from these sessions themselves
-# (twin.planner.reliability), so a fold without a 'stereo' sample predicts nothing for one
-FOLD_BASE = dict(CURRENT, STEREO_ERROR_FRACTION=None)
+# twin.planner.reliability's constants are fitted on these very sessions, so a fold does not start
+# from them: it starts from the constants fitted before issue 38 on two other 1/4 sessions (q4, q4b:
+# docs/experiments/grazing_geometry.md) for what its sessions have no data on, and from none for the
+# paths that model did not have (a fold whose sessions saw no sample take one predicts nothing for it)
+PRE_ISSUE_38 = {"HEIGHT_ERROR_FRACTION": 0.36, "SHALLOW_ERROR_FRACTION": 0.55, "HEIGHT_ERROR_FLOOR_TEXEL": 0.12,
+                "REGISTRATION_GAIN": 0.9, "POSE_FLOOR_TEXEL": 0.05}
+FOLD_BASE = dict(CURRENT, **{n: PRE_ISSUE_38.get(n) for n in FITTED})
 
-
-# -- the model with explicit constants (twin.planner.reliability's formulas; test_geometry_holdout
-#    checks that they agree with the module at its own constants)
+# -- the model with explicit constants: twin.planner.reliability's *_with functions
 
 def height_path(relief, k: dict, design=FULL) -> str:
-    if relief > k["RELIEF_KEPT_TEXEL"]:
-        return "refined" if design.photometric or design.multiview else "stereo"
-    return "shallow refined" if design.photometric else "plane"
+    return rel.height_path(relief, design, k["RELIEF_KEPT_TEXEL"])
 
 
-def predict_height_err(relief, k: dict, design=FULL) -> float:
-    path = height_path(relief, k, design)
-    if path == "plane":
-        return float(relief)
-    frac = {"refined": k["HEIGHT_ERROR_FRACTION"], "stereo": k["STEREO_ERROR_FRACTION"]}.get(
-        path, k["SHALLOW_ERROR_FRACTION"])
-    if frac is None:  # a path none of the fold's sessions took: no prediction
-        return None
-    return max(k["HEIGHT_ERROR_FLOOR_TEXEL"], frac * relief)
+def predict_height_err(relief, k: dict, design=FULL) -> float | None:
+    return rel.height_error_with(relief, design, k)
 
 
 def predict_registration(elevation_deg, height_err, k: dict):
-    e = np.radians(np.clip(np.asarray(elevation_deg, float), 1e-3, 90.0))
-    return np.hypot(k["POSE_FLOOR_TEXEL"], k["REGISTRATION_GAIN"] * height_err / np.tan(e))
+    return rel.registration_with(elevation_deg, height_err, k)
 
 
 def predict_reliable_from_height(height_err, k: dict, bound=rel.REGISTRATION_BOUND_TEXEL) -> float:
-    room = bound ** 2 - k["POSE_FLOOR_TEXEL"] ** 2
-    if room <= 0:
-        return 90.0
-    return math.degrees(math.atan2(k["REGISTRATION_GAIN"] * height_err, math.sqrt(room)))
+    return rel.reliable_elevation_with(height_err, k, bound)
 
 
 def predict_reliable(relief, k: dict, design=FULL) -> float | None:
@@ -118,21 +105,24 @@ def fit_shallow(relief, height_err, f_grid=None, floor_grid=None):
 
 
 def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
-    """The fitted constants from sessions (each {"samples": sample_records(...)}); base gives the
-    constants not fitted (RELIEF_KEPT_TEXEL) and any that have no data."""
+    """The fitted constants from sessions (each {"samples": sample_records(...)}, and its
+    "design_model", default both refinements): per path (twin.planner.reliability.height_path)
+    the mean height error / relief of the samples that took it, the shallow refined ones' fraction
+    and floor by least squares; base gives the constants not fitted (RELIEF_KEPT_TEXEL,
+    MULTIVIEW_ERROR_FRACTION) and any path no sample took."""
     k = dict(base)
     samples = [s for sess in sessions for s in sess["samples"]]
     paths = {id(s): height_path(s["relief"], k, sess.get("design_model", FULL))
              for sess in sessions for s in sess["samples"]}
-    for const, path in (("HEIGHT_ERROR_FRACTION", "refined"), ("STEREO_ERROR_FRACTION", "stereo")):
-        kept = [s for s in samples if paths[id(s)] == path]
-        if kept:
-            k[const] = float(np.mean([s["height_err"] / s["relief"] for s in kept]))
-    # a shallow sample without the photometric refinement keeps the plane (error = relief): nothing to fit
-    shallow = [s for s in samples if paths[id(s)] == "shallow refined"]
-    if shallow:
-        k["SHALLOW_ERROR_FRACTION"], k["HEIGHT_ERROR_FLOOR_TEXEL"] = fit_shallow(
-            [s["relief"] for s in shallow], [s["height_err"] for s in shallow])
+    for path, const in rel.PATH_CONSTANT.items():
+        took = [s for s in samples if paths[id(s)] == path]
+        if const is None or not took or const == "MULTIVIEW_ERROR_FRACTION":
+            continue
+        if path == "shallow refined":
+            k[const], k["HEIGHT_ERROR_FLOOR_TEXEL"] = fit_shallow([s["relief"] for s in took],
+                                                                  [s["height_err"] for s in took])
+        else:
+            k[const] = float(np.mean([s["height_err"] / s["relief"] for s in took]))
     rx, ry = registration_points(samples)
     if rx.size and rx @ rx > 0:
         k["REGISTRATION_GAIN"] = fit_registration_gain(rx, ry)

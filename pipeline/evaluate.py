@@ -338,9 +338,13 @@ def reliable_min_elevation(elevations_deg, registration, bound=RELIABLE_REGISTRA
     before the first whose registration RMS reaches ``bound`` (None values, a sample not seen,
     are skipped). status 'measured' when a lower view failed, 'lower_bound' when every view
     passed (the data says nothing below the lowest view), 'none' when the highest view fails.
-    ``interpolate``: when measured, the elevation where the registration, linear in elevation
+    ``interpolate``: when measured, the elevation where the registration, linear in cot(elevation)
     between the last passing and the first failing view, reaches ``bound`` (the crossing between
-    two views instead of the passing view's elevation: a 13-view session spaces them 6 deg)."""
+    two views instead of the passing view's elevation: a 13-view session spaces them 6 deg). The
+    registration error of a height error grows as cot(e) (twin.planner.reliability), so this is
+    the crossing of that curve through the two views; linear in elevation, a 3x3 grid's views at
+    34 and 90 deg put the corduroy's crossing at 62 deg where the curve through them gives 52
+    (docs/experiments/geometry_holdout.md); 6 deg apart the two differ by about a degree."""
     pts = sorted(((e, r) for e, r in zip(elevations_deg, registration) if r is not None), key=lambda t: -t[0])
     if not pts:
         return None, "none"
@@ -352,7 +356,9 @@ def reliable_min_elevation(elevations_deg, registration, bound=RELIABLE_REGISTRA
             if not interpolate:
                 return last[0], "measured"
             (e1, r1), (e0, r0) = last, (e, r)
-            return float(e0 + (e1 - e0) * (r0 - bound) / (r0 - r1)), "measured"
+            c0, c1 = (1.0 / math.tan(math.radians(max(x, 1e-6))) for x in (e0, e1))
+            c = c0 + (c1 - c0) * (r0 - bound) / (r0 - r1)
+            return float(math.degrees(math.atan2(1.0, c))), "measured"
         last = (e, r)
     return last[0], "lower_bound"
 

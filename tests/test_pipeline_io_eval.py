@@ -1,4 +1,6 @@
 """BTF_DIR input/output and the evaluation's geometric figures on synthetic cameras."""
+import math
+
 import numpy as np
 import pytest
 
@@ -149,9 +151,16 @@ def test_reliable_min_elevation_walks_down_to_the_first_failure():
     assert reliable_min_elevation([81, 5], [0.1, 0.2]) == (5, "lower_bound")
     assert reliable_min_elevation([81, 5], [0.5, 0.2]) == (None, "none")  # the bound itself fails
     assert reliable_min_elevation([], []) == (None, "none")
-    # interpolated: 60 -> 0.3 and 40 -> 0.6 cross 0.5 at 40 + 20 * (0.6 - 0.5) / (0.6 - 0.3)
+    # interpolated linear in cot(e): 60 -> 0.3 and 40 -> 0.6 cross 0.5 a third of the way from
+    # cot 40 to cot 60 (1.1918 - 0.6144 / 3 = 0.9870: 45.38 deg; linear in elevation: 46.67)
+    cot = lambda d: 1 / math.tan(math.radians(d))
     e, st = reliable_min_elevation([81, 60, 40, 27], [0.05, 0.3, 0.6, 0.4], interpolate=True)
-    assert st == "measured" and e == pytest.approx(40 + 20 / 3)
+    assert st == "measured" and e == pytest.approx(math.degrees(math.atan(1 / (cot(40) + (cot(60) - cot(40)) / 3))))
+    assert e == pytest.approx(45.38, abs=0.01)
+    # a registration exactly a pose floor + g h cot(e) is crossed where that curve crosses: from the zenith
+    # (cot 0) and 34 deg, 0.05 and 0.9 -> 0.5 at cot = cot(34) (0.5 - 0.05) / 0.85 (51.9 deg)
+    e, _ = reliable_min_elevation([90, 34], [0.05, 0.9], interpolate=True)
+    assert e == pytest.approx(math.degrees(math.atan(1 / (cot(34) * 0.45 / 0.85))), abs=1e-9)
     assert reliable_min_elevation([81, 5], [0.1, 0.2], interpolate=True) == (5, "lower_bound")
 
 
@@ -174,8 +183,11 @@ def test_elevation_bands_pool_squares_not_means():
     assert bands[0]["reflectance_rel_rms"] is None  # no reflectance truth there: no figure, not 0
     s = per_sample_figures(rows, ["a", "b"])
     assert [x["reliable_min_view_elevation_deg"] for x in s] == [78.0, 80.0]
-    # a: 78 -> 0.3, 10 -> 2.0; b: 80 -> 0.2, 78 -> 0.9
-    assert s[0]["reliable_min_elevation_deg"] == pytest.approx(10 + 68 * 1.5 / 1.7)
-    assert s[1]["reliable_min_elevation_deg"] == pytest.approx(78 + 2 * 0.4 / 0.7)
+    # a: 78 -> 0.3, 10 -> 2.0; b: 80 -> 0.2, 78 -> 0.9 (crossings linear in cot(e): reliable_min_elevation)
+    def cross(e0, e1, f):
+        c0, c1 = (1 / math.tan(math.radians(x)) for x in (e0, e1))
+        return math.degrees(math.atan(1 / (c0 + (c1 - c0) * f)))
+    assert s[0]["reliable_min_elevation_deg"] == pytest.approx(cross(10, 78, 1.5 / 1.7))
+    assert s[1]["reliable_min_elevation_deg"] == pytest.approx(cross(78, 80, 0.4 / 0.7))
     assert [x["reliable_status"] for x in s] == ["measured", "measured"]
     assert s[0]["reflectance_rel_rms"] == pytest.approx(np.sqrt(10 / 100))

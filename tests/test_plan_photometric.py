@@ -68,14 +68,19 @@ def test_stereo_px_per_texel_follows_process_binning():
 def test_height_path_and_error_per_design():
     none = rel.Design(photometric=False, multiview=False, why_not=("x",))
     ps_only = rel.Design(photometric=True, multiview=False)
+    mv_only = rel.Design(photometric=False, multiview=True)
     deep, shallow = 0.747, 0.235  # the default scene's corduroy and leather (texel)
-    assert rel.height_path(deep) == "refined" and rel.height_path(deep, ps_only) == "refined"
-    assert rel.height_path(deep, none) == "stereo" and rel.height_path(shallow, none) == "plane"
-    assert rel.height_path(shallow, ps_only) == "shallow refined"
+    assert [rel.height_path(deep, d) for d in (rel.FULL_DESIGN, ps_only, mv_only, none)] == [
+        "refined", "photometric, low resolution", "multi-view", "stereo"]
+    assert [rel.height_path(shallow, d) for d in (rel.FULL_DESIGN, ps_only, mv_only, none)] == [
+        "shallow refined", "shallow, low resolution", "plane", "plane"]
+    assert set(rel.PATH_CONSTANT) == {rel.height_path(r, d) for r in (deep, shallow)
+                                      for d in (rel.FULL_DESIGN, ps_only, mv_only, none)}
     # no refinement: a shallow sample keeps the stereo's plane, its error is its relief exactly
     assert rel.predicted_height_error_texel(shallow, none) == shallow
-    assert rel.predicted_height_error_texel(deep, none) == pytest.approx(rel.STEREO_ERROR_FRACTION * deep)
-    assert rel.predicted_height_error_texel(deep) == pytest.approx(rel.HEIGHT_ERROR_FRACTION * deep)
+    for d, name in ((none, "STEREO_ERROR_FRACTION"), (ps_only, "LOWRES_ERROR_FRACTION"),
+                    (mv_only, "MULTIVIEW_ERROR_FRACTION"), (rel.FULL_DESIGN, "HEIGHT_ERROR_FRACTION")):
+        assert rel.predicted_height_error_texel(deep, d) == pytest.approx(getattr(rel, name) * deep)
     assert (rel.predicted_reliable_min_elevation_deg(deep, design=none)
             > rel.predicted_reliable_min_elevation_deg(deep))
     rep = rel.reliability_report([_dir(30, 0)], {1: deep * 1e-4}, 1e-4, {1: "corduroy"}, none)[0]

@@ -10,16 +10,18 @@ on a glossy one), so the lowest elevation at which a sample still registers to
     height_err  = max(HEIGHT_ERROR_FLOOR_TEXEL, f * relief_rms), f = HEIGHT_ERROR_FRACTION when
                   relief_rms > RELIEF_KEPT_TEXEL (the stereo keeps it), else SHALLOW_ERROR_FRACTION
                   (the stereo's plane, refined by the textures' shading where the sample is matte)
-                  -- for a design the process stage can refine (``Design``). Where it cannot:
-                  f = STEREO_ERROR_FRACTION for a kept relief with neither the photometric nor
-                  the multi-view refinement, and height_err = relief_rms for a shallow sample
-                  without the photometric one (the stereo's plane, exactly)
+                  -- for a design the process stage can refine (``Design``). Where it cannot,
+                  the sample takes another path (``height_path``) with its own f (PATH_CONSTANT);
+                  a shallow sample without the photometric refinement keeps the stereo's plane,
+                  height_err = relief_rms exactly
     registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (REGISTRATION_GAIN * height_err / tan e)^2)
     reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
 
-The constants are measured (docs/experiments/grazing_geometry.md, the command there) against
-``reliable_min_elevation_deg`` of ``rigtwin evaluate``: fitted on two sessions of the default
-scene at 1/4, so the 5-degree agreement there is a fit, not a validation.
+The constants are measured against ``rigtwin evaluate``'s height RMS and
+``reliable_min_elevation_deg`` on six sessions of the default scene of different designs
+(docs/experiments/geometry_holdout.md, benchmarks/geometry_holdout.py); that file reports each
+session's figures as predicted by constants fitted without it (leave-one-session-out), with the
+designs whose predictions miss by more than 5 deg.
 The relief is a number the user gives per holder slot (RMS height about the sample's mean, mm),
 or the twin's truth when planning with a scene. Units: degrees and millimetres at the edges only.
 """
@@ -34,35 +36,53 @@ from twin.errors import RigTwinError
 from twin.planner.physical import extract_slices
 
 REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
-# measured on the default scene (docs/experiments/grazing_geometry.md): height error RMS against
-# relief RMS over the four samples, and the registration against height_err / tan(elevation), on
-# two 1/4-scale, 16-spp sessions (13 configurations 81-5 deg, seed 0; 11 others, seed 1) processed
-# with the defaults: the stereo, its multi-view refinement at 1.31 px per texel (what the real
-# camera's images give it after binning) and the photometric refinement from the configurations'
-# shading, its slopes deblurred by the textures' modelled blur. The corduroy, 0.75 texel, is kept
-# by the stereo and refined to 0.37 / 0.35 of it as error. The stereo gives the shallower samples
-# (0.09-0.24 texel) the plane; the photometric refinement recovers part of the matte ones' relief
-# (cotton 0.61 / 0.54, leather 0.50 / 0.51 of it as error: SHALLOW_ERROR_FRACTION 0.55) and leaves
-# a glossy one the plane (shantung, 0.131 texel: its Lambertian fit fails pipeline.photometric's
-# residual gate). The plan does not know which sample is glossy, and no fraction of the relief
-# fits both the shantung and the leather within 5 deg (0.81 or more for the one, 0.72 or less for
-# the other): the floor of 0.12 texel is the error a shallow glossy sample keeps, so the
-# prediction is conservative for a matte one (cotton: predicted 12.2, measured 8.6 and 9.1). The
-# registration fit through the origin on views below 60 deg gives a gain of 0.905 (68 points;
-# 0.9 kept). Predicted against measured, the largest gap is 3.6 deg (shantung 12.2 against 15.8,
-# cotton 12.2 against 8.6); the corduroy's 25.9 lies between its sessions' 28.7 and 22.5. Fitted
-# on both sessions: no held-out session checks it.
+# Each height path's fraction of the relief, and the registration's gain and floor, fitted on the six
+# held-out geometry sessions of the default scene (docs/experiments/geometry_holdout.md: fibonacci,
+# grid and thesis-subset designs of 20 to 44 configurations, at 1/4 and 1/8, processed blind with the
+# defaults; benchmarks/geometry_holdout.py, "constants fitted on all 6 sessions"). Every figure the
+# file reports for a session is predicted by a fold fitted without it (leave-one-session-out).
+# Earlier, on two 1/4 sessions (docs/experiments/grazing_geometry.md): 0.36, 0.55, 0.12, 0.9, 0.05.
+#   - 'refined' (kept by the stereo, both refinements: 1/4): the corduroy, 0.75 texel of relief,
+#     0.266 and 0.289 texel of error (0.36, 0.39 of it);
+#   - 'shallow refined' (the stereo's plane, refined by the shading: 1/4): max(floor, f relief) by
+#     least squares over the shallow samples (cotton 0.49-0.52, leather 0.50-0.57 of their relief;
+#     the glossy shantung 0.131 where its residual gates the normals out, 0.233 where 4 configurations
+#     leave its fit one spare observation and the gate cannot see the gloss);
+#   - 'photometric, low resolution' and 'shallow, low resolution' (1/8: the stereo's images have
+#     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel);
+#   - 'stereo' (kept, neither refinement: fibonacci 6x6 and grid 3x3 at 1/8): 0.673, 0.671 texel;
+#   - 'plane' (shallow, no photometric refinement): the relief itself, not fitted.
+# The registration gain through the origin on views below 60 deg, the floor from views at 75 deg and
+# above with the height part taken out.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
-HEIGHT_ERROR_FRACTION = 0.36     # of a kept relief
-SHALLOW_ERROR_FRACTION = 0.55    # of a relief the stereo drops (the photometric refinement's share on a matte one)
-HEIGHT_ERROR_FLOOR_TEXEL = 0.12  # a shallow glossy sample keeps the plane (shantung: 0.131)
-REGISTRATION_GAIN = 0.9
-POSE_FLOOR_TEXEL = 0.05          # registration at 81 deg of view (pose and intrinsics): 0.04-0.09 texel
-# a kept relief that neither refinement reaches keeps the stereo's error: measured on the held-out
-# geometry sessions at 1/8 (docs/experiments/geometry_holdout.md; fibonacci 6 x 6: the corduroy's
-# 0.673 of 0.747 texel, 0.90; the fit over its sessions is in that file)
-STEREO_ERROR_FRACTION = 0.90
+HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372; folds 0.356-0.387)
+SHALLOW_ERROR_FRACTION = 0.54    # of a relief the stereo drops, refined (fit 0.535; folds 0-0.61)
+HEIGHT_ERROR_FLOOR_TEXEL = 0.115  # a shallow glossy sample keeps the plane (shantung: 0.131)
+REGISTRATION_GAIN = 0.90         # fit 0.903; folds 0.897-0.913
+POSE_FLOOR_TEXEL = 0.03          # fit 0.030; folds 0.025-0.034
+STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900)
+LOWRES_ERROR_FRACTION = 0.57     # kept, photometric under a pixel per texel (fit 0.569: thesis 30 0.62, fibonacci 10x6 0.52)
+LOWRES_SHALLOW_ERROR_FRACTION = 0.81  # shallow, photometric under a pixel per texel (fit 0.813)
+# kept, the multi-view refinement alone (no design of the set): its 1.31 px per texel measurement on
+# the corduroy before the photometric refinement existed (pipeline.mvs_refine: 0.469 of 0.747 texel)
+MULTIVIEW_ERROR_FRACTION = 0.63
 HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: the plan warns above it
+
+# each path's constant (None: the plane, whose error is the relief itself)
+PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
+                 "photometric, low resolution": "LOWRES_ERROR_FRACTION", "stereo": "STEREO_ERROR_FRACTION",
+                 "shallow refined": "SHALLOW_ERROR_FRACTION",
+                 "shallow, low resolution": "LOWRES_SHALLOW_ERROR_FRACTION", "plane": None}
+CONSTANT_NAMES = ("RELIEF_KEPT_TEXEL", "HEIGHT_ERROR_FRACTION", "MULTIVIEW_ERROR_FRACTION", "LOWRES_ERROR_FRACTION",
+                  "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "LOWRES_SHALLOW_ERROR_FRACTION",
+                  "HEIGHT_ERROR_FLOOR_TEXEL", "REGISTRATION_GAIN", "POSE_FLOOR_TEXEL")
+
+
+def constants() -> dict:
+    """The model's constants by name (benchmarks/geometry_holdout.py fits its own and passes them
+    to the ``*_with`` functions)."""
+    g = globals()
+    return {n: g[n] for n in CONSTANT_NAMES}
 
 
 @dataclass(frozen=True)
@@ -71,47 +91,70 @@ class Design:
     the capture (pipeline.capture_design counts with the pipeline's own rules: the planner imports
     no pipeline). ``why_not``: one phrase per refinement the design cannot have."""
     photometric: bool = True   # enough configurations pass its rules and their lights span 3 dimensions
-    multiview: bool = True     # the stereo's images have the pixels per texel the multi-view refinement needs
+    multiview: bool = True     # the stereo's images have a pixel per texel or more (the multi-view refinement
+    #                            runs, and the textures resolve the shading at a texel)
     why_not: tuple = ()
 
 
 FULL_DESIGN = Design()  # both refinements: what the constants above were fitted on
 
 
-def height_path(relief_rms_texel: float, design: Design = FULL_DESIGN) -> str:
-    """What the process stage does to a sample of this relief: 'refined' (kept by the stereo and
-    refined), 'stereo' (kept, refined by neither), 'shallow refined' (the stereo's plane refined
-    by the textures' shading), 'plane' (the stereo's plane, no photometric refinement)."""
-    if relief_rms_texel > RELIEF_KEPT_TEXEL:
-        return "refined" if design.photometric or design.multiview else "stereo"
-    return "shallow refined" if design.photometric else "plane"
+def height_path(relief_rms_texel: float, design: Design = FULL_DESIGN, relief_kept=RELIEF_KEPT_TEXEL) -> str:
+    """What the process stage does to a sample of this relief (a key of PATH_CONSTANT): kept by
+    the stereo (relief over ``relief_kept``) and 'refined' by both refinements, by the
+    'multi-view' one alone, by the 'photometric, low resolution' one alone (under a pixel per
+    texel), or by neither ('stereo'); the stereo's plane 'shallow refined' by the textures'
+    shading, the same under a pixel per texel ('shallow, low resolution'), or left the 'plane'."""
+    if relief_rms_texel > relief_kept:
+        if design.photometric:
+            return "refined" if design.multiview else "photometric, low resolution"
+        return "multi-view" if design.multiview else "stereo"
+    if design.photometric:
+        return "shallow refined" if design.multiview else "shallow, low resolution"
+    return "plane"
+
+
+def height_error_with(relief_rms_texel: float, design: Design, k: dict) -> float | None:
+    """The height error (texel RMS) with the constants ``k`` (names of CONSTANT_NAMES); None where
+    the path's constant is None (a fit that saw no sample take it)."""
+    if not (math.isfinite(relief_rms_texel) and relief_rms_texel >= 0):
+        raise RigTwinError(f"relief must be a finite number >= 0 texel, got {relief_rms_texel}")
+    name = PATH_CONSTANT[height_path(relief_rms_texel, design, k["RELIEF_KEPT_TEXEL"])]
+    if name is None:
+        return float(relief_rms_texel)  # the stereo's plane: its error is the relief itself
+    if k[name] is None:
+        return None
+    return max(k["HEIGHT_ERROR_FLOOR_TEXEL"], k[name] * relief_rms_texel)
+
+
+def registration_with(elevation_deg, height_err_texel, k: dict) -> np.ndarray:
+    e = np.radians(np.clip(np.asarray(elevation_deg, float), 1e-3, 90.0))
+    with np.errstate(divide="ignore"):
+        return np.hypot(k["POSE_FLOOR_TEXEL"], k["REGISTRATION_GAIN"] * height_err_texel / np.tan(e))
+
+
+def reliable_elevation_with(height_err_texel: float, k: dict, bound=REGISTRATION_BOUND_TEXEL) -> float:
+    """The elevation (deg) where ``registration_with`` reaches ``bound``; 90 when even the zenith
+    does not meet it."""
+    room = bound ** 2 - k["POSE_FLOOR_TEXEL"] ** 2
+    if room <= 0:
+        return 90.0
+    return math.degrees(math.atan2(k["REGISTRATION_GAIN"] * height_err_texel, math.sqrt(room)))
 
 
 def predicted_height_error_texel(relief_rms_texel: float, design: Design = FULL_DESIGN) -> float:
-    if not (math.isfinite(relief_rms_texel) and relief_rms_texel >= 0):
-        raise RigTwinError(f"relief must be a finite number >= 0 texel, got {relief_rms_texel}")
-    path = height_path(relief_rms_texel, design)
-    if path == "plane":
-        return float(relief_rms_texel)
-    frac = {"refined": HEIGHT_ERROR_FRACTION, "stereo": STEREO_ERROR_FRACTION}.get(path, SHALLOW_ERROR_FRACTION)
-    return max(HEIGHT_ERROR_FLOOR_TEXEL, frac * relief_rms_texel)
+    return height_error_with(relief_rms_texel, design, constants())
 
 
 def predicted_registration_texel(elevation_deg, height_err_texel) -> np.ndarray:
-    e = np.radians(np.clip(np.asarray(elevation_deg, float), 1e-3, 90.0))
-    with np.errstate(divide="ignore"):
-        return np.hypot(POSE_FLOOR_TEXEL, REGISTRATION_GAIN * height_err_texel / np.tan(e))
+    return registration_with(elevation_deg, height_err_texel, constants())
 
 
 def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRATION_BOUND_TEXEL,
                                          design: Design = FULL_DESIGN) -> float:
     """The elevation (deg) where ``predicted_registration_texel`` reaches ``bound``; 90 when even
     the zenith does not meet it."""
-    h = predicted_height_error_texel(relief_rms_texel, design)
-    room = bound ** 2 - POSE_FLOOR_TEXEL ** 2
-    if room <= 0:
-        return 90.0
-    return math.degrees(math.atan2(REGISTRATION_GAIN * h, math.sqrt(room)))
+    return reliable_elevation_with(predicted_height_error_texel(relief_rms_texel, design), constants(), bound)
 
 
 def parse_relief_mm(spec: str) -> dict:
