@@ -7,7 +7,8 @@ directions and the rig's camera:
 
 - the photometric refinement (pipeline.photometric.refine_btf_height): at least
   PS_DEFAULTS["min_observations"] configurations pass ``select_observations`` and their lights
-  span three dimensions (``light_spread`` >= PS_DEFAULTS["min_light_spread"]);
+  span three dimensions (``light_spread`` >= PS_DEFAULTS["min_light_spread"]); for a sample the
+  stereo gives the plane, PS_DEFAULTS["min_observations_shallow"] of them;
 - the multi-view refinement (pipeline.mvs_refine): the stereo's images have
   MVS_MIN_PX_PER_TEXEL or more pixels per texel (``stereo_px_per_texel`` of the camera's nominal
   pixels per texel: texel spacing x focal length / pixel pitch x image scale / camera distance).
@@ -45,9 +46,14 @@ def capture_design(light_dirs, view_dirs, rig, texel_spacing_m: float, scale: fl
     spx = stereo_px_per_texel(px)
     mvs_ok = spx >= MVS_MIN_PX_PER_TEXEL
     why = [photo["why_not"]] if photo["why_not"] else []
+    shallow_ok = photo["ok"] and sel.size >= PS_DEFAULTS["min_observations_shallow"]
+    if photo["ok"] and not shallow_ok:
+        why.append(f"{sel.size} configurations pass the photometric rules, under the "
+                   f"{PS_DEFAULTS['min_observations_shallow']} a sample the stereo gives the plane needs (a fit with one "
+                   f"spare observation cannot show its gloss): such a sample keeps the plane")
     if not mvs_ok:
         why.append(f"{spx:.2f} px per texel in the stereo's images at image scale {scale:g}, under the "
                    f"{MVS_MIN_PX_PER_TEXEL:g} the multi-view refinement needs")
     rec = {"scale": scale, "photometric": photo, "px_per_texel": px, "stereo_px_per_texel": spx,
-           "mvs_min_px_per_texel": MVS_MIN_PX_PER_TEXEL, "multiview": mvs_ok}
-    return Design(photometric=photo["ok"], multiview=mvs_ok, why_not=tuple(why)), rec
+           "mvs_min_px_per_texel": MVS_MIN_PX_PER_TEXEL, "multiview": mvs_ok, "photometric_shallow": shallow_ok}
+    return Design(photometric=photo["ok"], multiview=mvs_ok, why_not=tuple(why), photometric_shallow=shallow_ok), rec

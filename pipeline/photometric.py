@@ -98,6 +98,15 @@ PS_DEFAULTS = {
     # configurations under only 2 lights (0.000: no texel was confident), fibonacci 8 x 8's 8 give
     # 0.996, a random 20 of the thesis plan 0.513, a random 30 0.681
     "min_light_spread": 0.25,
+    # a window whose relief the stereo did not keep (its plane) is refined only where its texels'
+    # fits keep this many observations (median): with 4, a Lambertian fit of 3 unknowns has one
+    # spare, its residual sees a quarter of a gloss's misfit (RMS over 4 of a misfit in 1 of 4
+    # dimensions) and the gate cannot fire. Seen on the held-out geometry sessions
+    # (docs/experiments/geometry_holdout.md): a random 20 of the thesis plan passes 4, the glossy
+    # shantung's residual 0.042 gave it full weight and 0.233 texel RMS against its plane's 0.131;
+    # with 5 (q4, q4b) its residual was 0.077-0.103, with 8 and 12 0.107 and 0.080: gated out. A
+    # kept relief is refined with 4 (its stereo heights hold the normals' gloss to the grooves)
+    "min_observations_shallow": 5,
 }
 
 
@@ -379,6 +388,14 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
         if ps["reason"] or ps["ok"].mean() < 0.5:
             rec["normal_weight"] = 0.0
             rec["reason"] = ps["reason"] or f"normals confident on {ps['ok'].mean():.0%} of the texels: stereo kept"
+            info["windows"].append(rec)
+            continue
+        n_kept = float(np.median(ps["n_used"][ps["ok"]]))
+        rec["observations_median"] = n_kept
+        if not kept_w and n_kept < opts["min_observations_shallow"]:
+            rec["normal_weight"] = 0.0
+            rec["reason"] = (f"the stereo gave this sample the plane, and its fits keep {n_kept:g} observations (median), "
+                             f"under the {opts['min_observations_shallow']} whose residual could show a gloss: plane kept")
             info["windows"].append(rec)
             continue
         wgt = 1.0 if kept_w else normal_weight(resid, r_mid, r_f)

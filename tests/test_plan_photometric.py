@@ -154,3 +154,44 @@ def test_plan_of_a_design_that_refines_warns_not(tmp_path, capsys):
     assert rec["ok"] and rec["warning"] is None and "photometric refinement" not in err
     assert details["capture_design"]["multiview"] and details["reliability"][0]["height_path"] == "refined"
     assert details["reliability"][0]["height_warning"] is None
+
+
+# 4 configurations passing the rules, lights spanning 3 dimensions (spread well over 0.25)
+FOUR_LIGHTS = [_dir(e, a) for e, a in [(70, 0), (55, 70), (60, 150), (45, 220)]]
+FOUR_VIEWS = [_dir(50, a + 30) for a in (0, 70, 150, 220)]
+
+
+def test_four_configurations_refine_a_kept_relief_only():
+    """With 4 passing configurations a Lambertian fit keeps one spare observation: a sample the
+    stereo gave the plane keeps it (its gloss cannot show in the residual); a kept relief is
+    refined. The plan predicts the same paths (PS_DEFAULTS min_observations_shallow)."""
+    assert PS_DEFAULTS["min_observations_shallow"] == 5
+    rig, spacing = load_rig(DEFAULT_RIG), load_physical(DEFAULT_PHYSICAL).texel_spacing
+    d, rec = capture_design(FOUR_LIGHTS, FOUR_VIEWS, rig, spacing, 1 / 4)
+    assert d.photometric and d.multiview and not d.photometric_shallow and not rec["photometric_shallow"]
+    assert "keeps the plane" in d.why_not[0]
+    assert rel.height_path(0.747, d) == "refined" and rel.height_path(0.235, d) == "plane"
+    five, _ = capture_design(FOUR_LIGHTS + [_dir(50, 300)], FOUR_VIEWS + [_dir(50, 330)], rig, spacing, 1 / 4)
+    assert five.photometric_shallow and rel.height_path(0.235, five) == "shallow refined"
+
+
+def test_refinement_with_four_keeps_the_plane_of_a_shallow_sample(tmp_path):
+    ny = nx = 24
+    r, c = np.mgrid[0:ny, 0:nx].astype(float)
+    h = 0.8 * np.sin(2 * np.pi * c / 8.0)
+    n = np.stack([-np.gradient(h, axis=1), -np.gradient(h, axis=0), np.ones_like(h)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    (tmp_path / "textures").mkdir()
+    recs = []
+    for k, (l, v) in enumerate(zip(FOUR_LIGHTS, FOUR_VIEWS)):
+        tex = np.clip(n @ l, 0, None) * 0.5 / np.pi
+        write_exr(tmp_path / "textures" / f"c{k}.exr", np.repeat(np.tile(tex, (1, 2))[..., None], 3, -1).astype(np.float32))
+        recs.append({"id": k, "name": f"c{k}", "light_dir": l.tolist(), "view_dir": v.tolist()})
+    grid = TexelGrid(0.0, 0.0, 1e-4, 2 * nx, ny, ((0, ny, 0, nx), (0, ny, nx, 2 * nx)))
+    h0 = np.zeros((ny, 2 * nx), np.float32)
+    out, info = refine_btf_height(tmp_path, {"configurations": recs}, h0, grid, relief_kept=[False, True])
+    shallow, kept = info["windows"]
+    assert shallow["normal_weight"] == 0.0 and "plane kept" in shallow["reason"] and shallow["observations_median"] == 4
+    assert np.array_equal(out[:, :nx], h0[:, :nx])
+    assert kept["normal_weight"] == 1.0 and "reason" not in kept
+    assert np.std(out[:, nx:]) > 0.5 * np.std(h)  # the kept window took the normals' relief

@@ -94,6 +94,7 @@ class Design:
     multiview: bool = True     # the stereo's images have a pixel per texel or more (the multi-view refinement
     #                            runs, and the textures resolve the shading at a texel)
     why_not: tuple = ()
+    photometric_shallow: bool = True  # and enough pass for a sample the stereo gives the plane (its gloss check)
 
 
 FULL_DESIGN = Design()  # both refinements: what the constants above were fitted on
@@ -109,7 +110,7 @@ def height_path(relief_rms_texel: float, design: Design = FULL_DESIGN, relief_ke
         if design.photometric:
             return "refined" if design.multiview else "photometric, low resolution"
         return "multi-view" if design.multiview else "stereo"
-    if design.photometric:
+    if design.photometric and design.photometric_shallow:
         return "shallow refined" if design.multiview else "shallow, low resolution"
     return "plane"
 
