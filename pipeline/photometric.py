@@ -100,8 +100,8 @@ PS_DEFAULTS = {
     "min_light_spread": 0.25,
     # a window whose relief the stereo did not keep (its plane) is refined only where its texels'
     # fits keep this many observations (median): with 4, a Lambertian fit of 3 unknowns has one
-    # spare, its residual sees a quarter of a gloss's misfit (RMS over 4 of a misfit in 1 of 4
-    # dimensions) and the gate cannot fire. Seen on the held-out geometry sessions
+    # spare, its residual keeps a quarter of a gloss's misfit energy (half its RMS: the misfit
+    # in 1 of 4 dimensions) and the gate cannot fire. Seen on the held-out geometry sessions
     # (docs/experiments/geometry_holdout.md): a random 20 of the thesis plan passes 4, the glossy
     # shantung's residual 0.042 gave it full weight and 0.233 texel RMS against its plane's 0.131;
     # with 5 (q4, q4b) its residual was 0.077-0.103, with 8 and 12 0.107 and 0.080: gated out. A

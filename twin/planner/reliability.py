@@ -44,10 +44,11 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # Earlier, on two 1/4 sessions (docs/experiments/grazing_geometry.md): 0.36, 0.55, 0.12, 0.9, 0.05.
 #   - 'refined' (kept by the stereo, both refinements: 1/4): the corduroy, 0.75 texel of relief,
 #     0.266 and 0.289 texel of error (0.36, 0.39 of it);
-#   - 'shallow refined' (the stereo's plane, refined by the shading: 1/4): max(floor, f relief) by
-#     least squares over the shallow samples (cotton 0.49-0.52, leather 0.50-0.57 of their relief;
-#     the glossy shantung 0.131 where its residual gates the normals out, 0.233 where 4 configurations
-#     leave its fit one spare observation and the gate cannot see the gloss);
+#   - 'shallow refined' (the stereo's plane, refined by the shading: 1/4, 5 or more configurations
+#     passing): only fibonacci 8x8 of the six takes it (cotton 0.49, leather 0.50 of their relief,
+#     the glossy shantung gated out: 0.131), which fits 0.61 with no floor; the earlier two
+#     sessions' 0.55 and floor 0.12 (a shallow glossy sample keeps the plane) are kept, as no
+#     held-out session checks either;
 #   - 'photometric, low resolution' and 'shallow, low resolution' (1/8: the stereo's images have
 #     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel);
 #   - 'stereo' (kept, neither refinement: fibonacci 6x6 and grid 3x3 at 1/8): 0.673, 0.671 texel;
@@ -56,10 +57,10 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # above with the height part taken out.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
 HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372; folds 0.356-0.387)
-SHALLOW_ERROR_FRACTION = 0.54    # of a relief the stereo drops, refined (fit 0.535; folds 0-0.61)
-HEIGHT_ERROR_FLOOR_TEXEL = 0.115  # a shallow glossy sample keeps the plane (shantung: 0.131)
-REGISTRATION_GAIN = 0.90         # fit 0.903; folds 0.897-0.913
-POSE_FLOOR_TEXEL = 0.03          # fit 0.030; folds 0.025-0.034
+SHALLOW_ERROR_FRACTION = 0.55    # of a relief the stereo drops, refined (the earlier sessions'; see above)
+HEIGHT_ERROR_FLOOR_TEXEL = 0.12  # a shallow glossy sample keeps the plane (shantung: 0.131)
+REGISTRATION_GAIN = 0.90         # fit 0.896; folds 0.887-0.906
+POSE_FLOOR_TEXEL = 0.03          # fit 0.030; folds 0.024-0.034
 STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900)
 LOWRES_ERROR_FRACTION = 0.57     # kept, photometric under a pixel per texel (fit 0.569: thesis 30 0.62, fibonacci 10x6 0.52)
 LOWRES_SHALLOW_ERROR_FRACTION = 0.81  # shallow, photometric under a pixel per texel (fit 0.813)
