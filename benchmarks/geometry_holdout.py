@@ -70,25 +70,11 @@ FOLD_BASE = dict(CURRENT, **{n: PRE_ISSUE_38.get(n) for n in FITTED})
 
 # -- the model with explicit constants: twin.planner.reliability's *_with functions
 
-def height_path(relief, k: dict, design=FULL) -> str:
-    return rel.height_path(relief, design, k["RELIEF_KEPT_TEXEL"])
-
-
-def predict_height_err(relief, k: dict, design=FULL) -> float | None:
-    return rel.height_error_with(relief, design, k)
-
-
-def predict_registration(elevation_deg, height_err, k: dict):
-    return rel.registration_with(elevation_deg, height_err, k)
-
-
-def predict_reliable_from_height(height_err, k: dict, bound=rel.REGISTRATION_BOUND_TEXEL) -> float:
-    return rel.reliable_elevation_with(height_err, k, bound)
-
-
 def predict_reliable(relief, k: dict, design=FULL) -> float | None:
-    h = predict_height_err(relief, k, design)
-    return None if h is None else predict_reliable_from_height(h, k)
+    """The reliable elevation from the relief with the constants ``k``; None where the fold has no
+    constant for the sample's path."""
+    h = rel.height_error_with(relief, design, k)
+    return None if h is None else rel.reliable_elevation_with(h, k)
 
 
 # -- fitting
@@ -112,7 +98,7 @@ def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
     MULTIVIEW_ERROR_FRACTION) and any path no sample took."""
     k = dict(base)
     samples = [s for sess in sessions for s in sess["samples"]]
-    paths = {id(s): height_path(s["relief"], k, sess.get("design_model", FULL))
+    paths = {id(s): rel.height_path(s["relief"], sess.get("design_model", FULL), k["RELIEF_KEPT_TEXEL"])
              for sess in sessions for s in sess["samples"]}
     for path, const in rel.PATH_CONSTANT.items():
         took = [s for s in samples if paths[id(s)] == path]
@@ -159,12 +145,12 @@ def band_registration(samples, k: dict | None = None, use_measured_height=False,
     for lo, hi in zip(ELEVATION_BANDS_DEG[:-1], ELEVATION_BANDS_DEG[1:]):
         meas, pred = [], []
         for s in samples:
-            h = s["height_err"] if use_measured_height else (predict_height_err(s["relief"], k, design) if k else None)
+            h = s["height_err"] if use_measured_height else (rel.height_error_with(s["relief"], design, k) if k else None)
             for e, r in s["configs"]:
                 if r is not None and lo <= e < hi:
                     meas.append(r)
                     if k is not None:
-                        pred.append(None if h is None else float(predict_registration(e, h, k)))
+                        pred.append(None if h is None else float(rel.registration_with(e, h, k)))
         rec = {"band_deg": [lo, min(hi, 90)], "n": len(meas),
                "measured": float(np.sqrt(np.mean(np.square(meas)))) if meas else None}
         if k is not None:  # none where a sample of the band has no prediction (a path the fold never saw)
@@ -190,11 +176,11 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
         rows = []
         for s in held["samples"]:
             pred = predict_reliable(s["relief"], k, design)
-            pred_h = predict_reliable_from_height(s["height_err"], k)
+            pred_h = rel.reliable_elevation_with(s["height_err"], k)
             pred_now = predict_reliable(s["relief"], now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
-                         "path": height_path(s["relief"], k, design),
-                         "height_err_predicted": predict_height_err(s["relief"], k, design),
+                         "path": rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]),
+                         "height_err_predicted": rel.height_error_with(s["relief"], design, k),
                          "height_ok": s["height_err"] < HEIGHT_BOUND_TEXEL,
                          "reliable_measured": s["reliable_measured"], "reliable_status": s["reliable_status"],
                          "view_min": s["view_min"], "view_max": s["view_max"],
@@ -237,7 +223,7 @@ def photometric_record(manifest: dict, names: list) -> dict:
     return out
 
 
-def session_design(out: Path, rec: dict) -> tuple:
+def session_design(out: Path, rec: dict, rig, spacing: float) -> tuple:
     """(Design, record) of a session from its plan's directions of the configurations it captured
     and its scale (pipeline.capture_design: what `rigtwin plan --capture-scale` would say)."""
     plan = json.loads((out / "_plans" / plan_key(rec["plan_args"]) / "plan.json").read_text())
@@ -245,14 +231,14 @@ def session_design(out: Path, rec: dict) -> tuple:
     cfgs = [byid[i] for i in rec["configuration_ids"]]
     a, _, b = str(rec["scale"]).partition("/")
     scale = float(a) / float(b) if b else float(a)
-    return capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], load_rig(DEFAULT_RIG),
-                          load_physical(DEFAULT_PHYSICAL).texel_spacing, scale)
+    return capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], rig, spacing, scale)
 
 
 def load(out: Path, names=None) -> list:
     index = json.loads((out / "sessions.json").read_text())
     relief = scene_relief_texel(ROOT / index.get("scene", "scenes/default.yaml"))
     order = index.get("order") or list(index["sessions"])
+    rig, spacing = load_rig(DEFAULT_RIG), load_physical(DEFAULT_PHYSICAL).texel_spacing
     sessions = []
     for name in order:
         if names and name not in names:
@@ -266,7 +252,7 @@ def load(out: Path, names=None) -> list:
         man_path = out / rec["manifest"]
         photo = photometric_record(json.loads(man_path.read_text()), [s["name"] for s in samples]) \
             if man_path.exists() else None
-        design, design_rec = session_design(out, rec)
+        design, design_rec = session_design(out, rec, rig, spacing)
         sessions.append({"name": name, "design": rec, "design_model": design, "capture_design": design_rec,
                          "samples": samples, "photometric": photo,
                          "registration_rms_texel": ev.get("registration_rms_texel"),

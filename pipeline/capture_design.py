@@ -20,7 +20,8 @@ from __future__ import annotations
 from pipeline.mvs_refine import MVS_MIN_PX_PER_TEXEL, stereo_px_per_texel
 from pipeline.photometric import PS_DEFAULTS, light_spread, select_observations
 from twin.errors import RigTwinError
-from twin.planner.reliability import Design, photometric_check
+from twin.planner.physical import load_physical, physical_beside_or_default
+from twin.planner.reliability import Design, photometric_check, reliability_report
 
 PS_RULES = (f"view >= {PS_DEFAULTS['min_view_elevation_deg']:g} deg, light >= {PS_DEFAULTS['min_light_elevation_deg']:g} "
             f"deg, half vector outside {PS_DEFAULTS['specular_cone_deg']:g} deg of the zenith")
@@ -57,3 +58,18 @@ def capture_design(light_dirs, view_dirs, rig, texel_spacing_m: float, scale: fl
     rec = {"scale": scale, "photometric": photo, "px_per_texel": px, "stereo_px_per_texel": spx,
            "mvs_min_px_per_texel": MVS_MIN_PX_PER_TEXEL, "multiview": mvs_ok, "photometric_shallow": shallow_ok}
     return Design(photometric=photo["ok"], multiview=mvs_ok, why_not=tuple(why), photometric_shallow=shallow_ok), rec
+
+
+def plan_design_report(configurations, rig, reliefs: dict | None = None, names: dict | None = None,
+                       scale: float = 1.0) -> tuple:
+    """What `rigtwin plan` and `rigtwin validate` report of a plan's design: (the per-slot
+    reliability prediction on it, twin.planner.reliability.reliability_report, None without
+    ``reliefs`` {slot: m}; the photometric check's record; the rest of ``capture_design``'s record)
+    of ``configurations`` (the plan's, each with light_dir and view_dir) at image ``scale``."""
+    spacing = load_physical(physical_beside_or_default(rig), check_names=False).texel_spacing
+    design, rec = capture_design([c.light_dir for c in configurations], [c.view_dir for c in configurations], rig,
+                                 spacing, scale)
+    photometric = rec.pop("photometric")
+    reliability = None if reliefs is None else reliability_report([c.view_dir for c in configurations], reliefs,
+                                                                   spacing, names, design)
+    return reliability, photometric, rec

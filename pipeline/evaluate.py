@@ -343,7 +343,7 @@ def reliable_min_elevation(elevations_deg, registration, bound=RELIABLE_REGISTRA
     two views instead of the passing view's elevation: a 13-view session spaces them 6 deg). The
     registration error of a height error grows as cot(e) (twin.planner.reliability), so this is
     the crossing of that curve through the two views; linear in elevation, a 3x3 grid's views at
-    34 and 90 deg put the corduroy's crossing at 62 deg where the curve through them gives 52
+    34 and 90 deg put the corduroy's crossing at 62 deg where the curve through them gives 53
     (docs/experiments/geometry_holdout.md); 6 deg apart the two differ by about a degree."""
     pts = sorted(((e, r) for e, r in zip(elevations_deg, registration) if r is not None), key=lambda t: -t[0])
     if not pts:

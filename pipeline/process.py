@@ -426,10 +426,10 @@ def _refine_height(ex, run: _Run, cal: _Calibration, recs, tasks, height_path, h
     h0 = read_exr(height_path)
     blur = rectification_blur(run.sess.rig.camera, int(cal.intrinsics["image_size"][0]), run.opts.demosaic,
                               cal.camera.K, cal.camera.dist)
-    kept = [((p.get("selection") or {}).get("relief_kept")) for p in height_info.get("per_sample", [])]
+    kept = [(p["selection"] or {}).get("relief_kept") for p in height_info["per_sample"]]  # one per window
     h1, info = refine_btf_height(run.out, {"configurations": recs}, h0, run.grid,
                                  lam=float(run.opts.height_refine_lambda), blur=blur, rig=run.sess.rig,
-                                 relief_kept=kept if len(kept) == len(run.grid.windows or [None]) else None)
+                                 relief_kept=kept)
     info["blur_var_px"] = blur["var_px"]
     changed = any("reason" not in w for w in info["windows"])
     if changed:

@@ -12,9 +12,9 @@ from twin import fileio
 from twin.errors import RigTwinError
 from twin.journal import JOURNAL, SESSION
 from twin.planner.calibration_plan import with_calibration_counts as calibration_overrides
-from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
+from twin.planner.physical import load_physical, physical_beside_or_default
 from twin.planner.plan_report import calibration_groups, write_plan
-from twin.planner.reliability import parse_relief_mm, relief_from_scene, reliability_report
+from twin.planner.reliability import parse_relief_mm, relief_from_scene
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.planner.sampling import PATTERNS, make_pattern
 from twin.simulator.exposure import check_scene, parse_bracket
@@ -96,9 +96,10 @@ def run(args) -> int:
 
     res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty(),
                     workers=args.workers, disk_cache=not args.no_cache)
-    design, design_rec = _design(res, rig, args.capture_scale)
-    reliability = _reliability(res, reliefs, design)
-    photometric = design_rec.pop("photometric")
+    from pipeline.capture_design import plan_design_report  # lazy: the pipeline's rules, for this check only
+
+    reliability, photometric, design_rec = plan_design_report([res.configurations[i] for i in res.order], rig,
+                                                              *(reliefs or (None, None)), scale=args.capture_scale)
     plan, details = write_plan(args.out, res, reliability=reliability, photometric=photometric, design=design_rec)
     out = Path(args.out).resolve()
     tl = res.timeline
@@ -134,16 +135,15 @@ def run(args) -> int:
 
 
 def _reliefs(args, rig):
-    """(reliefs {slot: m}, names, physical description) from --scene and/or --relief-mm, each slot
-    one of the holder's (None without either)."""
+    """(reliefs {slot: m}, names) from --scene and/or --relief-mm, each slot one of the holder's
+    (None without either)."""
     if not (args.relief_mm or args.scene):
         return None
     reliefs, names = {}, {}
     if args.scene:
         for slot, (name, r) in relief_from_scene(load_scene(args.scene), rig).items():
             reliefs[slot], names[slot] = r, name
-    p = Path(rig.source).resolve().parent / "physical.yaml"
-    phys = load_physical(p if p.is_file() else DEFAULT_PHYSICAL)
+    phys = load_physical(physical_beside_or_default(rig))
     if args.relief_mm:
         given = parse_relief_mm(args.relief_mm)
         bad = sorted(set(given) - set(phys.slots))
@@ -151,27 +151,7 @@ def _reliefs(args, rig):
             raise RigTwinError(f"--relief-mm {args.relief_mm}: slot {bad[0]} is not a holder slot of {phys.source} "
                                f"(its slots: {', '.join(map(str, phys.slots))})")
         reliefs.update(given)
-    return reliefs, names, phys
-
-
-def _reliability(res, reliefs, design):
-    """twin.planner.reliability's per-slot prediction on ``design`` (None without --scene or --relief-mm)."""
-    if reliefs is None:
-        return None
-    reliefs, names, phys = reliefs
-    views = [res.configurations[i].view_dir for i in res.order]
-    return reliability_report(views, reliefs, phys.texel_spacing, names, design)
-
-
-def _design(res, rig, scale):
-    """What the process stage can do with the plan's configurations at image ``scale``
-    (pipeline.capture_design: the photometric refinement's rules and the stereo's px per texel)."""
-    from pipeline.capture_design import capture_design  # lazy: the pipeline's rules, for this check only
-
-    p = Path(rig.source).resolve().parent / "physical.yaml"
-    phys = load_physical(p if p.is_file() else DEFAULT_PHYSICAL)
-    cfgs = [res.configurations[i] for i in res.order]
-    return capture_design([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], rig, phys.texel_spacing, scale)
+    return reliefs, names
 
 
 def exposure_check(args, rig, plan, out):

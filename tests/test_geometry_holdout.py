@@ -1,6 +1,6 @@
 """benchmarks/geometry_holdout.py's leave-one-session-out code on synthetic evaluate-like records
 (no rendering): a fold's constants do not see its held-out session, a known relation is
-recovered, and the model with explicit constants is twin.planner.reliability's."""
+recovered, and each height path fits its own constant."""
 from __future__ import annotations
 
 import sys
@@ -25,8 +25,8 @@ def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL
     rng = np.random.default_rng(seed)
     samples, heights = [], []
     for name, r in RELIEF.items():
-        h = height_scale * gh.predict_height_err(r, k, design)
-        reg = gh.predict_registration(ELEV, h, k) * (1 + noise * rng.standard_normal(len(ELEV)))
+        h = height_scale * rel.height_error_with(r, design, k)
+        reg = rel.registration_with(ELEV, h, k) * (1 + noise * rng.standard_normal(len(ELEV)))
         samples.append({"name": name, "by_configuration": [{"view_elevation_deg": e, "registration_rms_texel": float(x)}
                                                           for e, x in zip(ELEV, reg)]})
         heights.append(h)
@@ -35,21 +35,6 @@ def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL
 
 def session(name, ev):
     return {"name": name, "samples": sample_records(ev, RELIEF)}
-
-
-def test_model_matches_reliability_module():
-    for r in (0.0, 0.05, 0.13, 0.235, 0.5, 0.51, 0.75, 2.0):
-        assert gh.predict_height_err(r, gh.CURRENT) == pytest.approx(rel.predicted_height_error_texel(r), abs=1e-12)
-        assert gh.predict_reliable(r, gh.CURRENT) == pytest.approx(rel.predicted_reliable_min_elevation_deg(r),
-                                                                   abs=1e-9)
-    for d in (rel.Design(False, False), rel.Design(True, False), rel.Design(False, True)):
-        for r in (0.05, 0.235, 0.75):
-            assert gh.height_path(r, gh.CURRENT, d) == rel.height_path(r, d)
-            assert gh.predict_height_err(r, gh.CURRENT, d) == pytest.approx(rel.predicted_height_error_texel(r, d))
-            assert gh.predict_reliable(r, gh.CURRENT, d) == pytest.approx(
-                rel.predicted_reliable_min_elevation_deg(r, design=d), abs=1e-9)
-    np.testing.assert_allclose(gh.predict_registration(ELEV, 0.2, gh.CURRENT),
-                               rel.predicted_registration_texel(ELEV, 0.2), rtol=1e-12)
 
 
 def test_known_relation_recovered():

@@ -43,17 +43,16 @@ from pipeline.btf import dataset as btf_dataset
 from pipeline.btf.fit import fit_btf
 from pipeline.btf.render_model import load_render_model
 from pipeline.btf_io import read_manifest
-from pipeline.capture_design import capture_design
+from pipeline.capture_design import plan_design_report
 from pipeline.evaluate import EVAL_KEYS, evaluate, write_eval
 from pipeline.grid import TexelGrid
 from pipeline.process import process
 from pipeline.render_check import check_capture
 from twin import fileio
 from twin.errors import RigTwinError
-from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
 from twin.planner.plan import make_plan
 from twin.planner.plan_report import PLAN_KEYS, write_plan
-from twin.planner.reliability import relief_from_scene, reliability_report
+from twin.planner.reliability import relief_from_scene
 from twin.planner.rig import load_rig
 from twin.planner.sampling import make_pattern
 from twin.session import session_sha256
@@ -355,14 +354,10 @@ def stage_plan(s: Settings):
     def work(d):
         res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
         rel = relief_from_scene(load_scene(s.scene), rig)
-        pp = Path(rig.source).resolve().parent / "physical.yaml"
-        spacing = load_physical(pp if pp.is_file() else DEFAULT_PHYSICAL).texel_spacing
-        cfgs = [res.configurations[i] for i in res.order]
         # what the process stage can do with the protocol on the rig's camera (scale 1), not the preset's
-        design, design_rec = capture_design([c.light_dir for c in cfgs], [c.view_dir for c in cfgs], rig, spacing)
-        reliability = reliability_report([c.view_dir for c in cfgs], {k: v[1] for k, v in rel.items()}, spacing,
-                                         {k: v[0] for k, v in rel.items()}, design)
-        photometric = design_rec.pop("photometric")
+        reliability, photometric, design_rec = plan_design_report(
+            [res.configurations[i] for i in res.order], rig, {k: v[1] for k, v in rel.items()},
+            {k: v[0] for k, v in rel.items()})
         for w in [w for r in reliability for w in (r["warning"], r["height_warning"])] + [photometric["warning"]]:
             if w:
                 s.log(f"warning: {w}")

@@ -340,6 +340,13 @@ def extract_slices(rig, slot: int, n: int, extract: float | None) -> tuple:
     return slice(o, n - o), slice(o, n - o)
 
 
+def physical_beside_or_default(rig) -> Path:
+    """The physical description beside a rig description, else the default one (the planner's
+    predictions need its texel spacing and target distance, not a rig-specific file)."""
+    p = Path(rig.source).resolve().parent / "physical.yaml"
+    return p if p.is_file() else DEFAULT_PHYSICAL
+
+
 def physical_for_rig(rig) -> Path:
     """The physical description beside a rig description (rig_models/<rig>/physical.yaml)."""
     p = Path(rig.source).resolve().parent / "physical.yaml"

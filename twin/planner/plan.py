@@ -28,7 +28,7 @@ from twin.planner.collision import RigCollider, SegmentSweep
 from twin.planner.kinematics import config_solutions, directions_from_joints, is_zenith
 from twin.planner.motion import MoveGenerator, limit_ratios_fd, phase_sync_duration, sample_moves
 from twin.planner.ordering import branch_representatives, choose_solutions, cost_matrix, solve_path
-from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
+from twin.planner.physical import load_physical, physical_beside_or_default
 from twin.planner.sampling import Pattern
 from twin.planner.timeline import Timeline, build_timeline
 
@@ -508,8 +508,5 @@ def distrust_proofs(collider, moves, proofs, segs, margin) -> tuple:
 def _target_distance(rig):
     """Where the operator holds the circles board (the physical description beside the rig),
     else the default description's range."""
-    from pathlib import Path
-
-    p = Path(rig.source).resolve().parent / "physical.yaml"
     # the colour names are checked where they are used: colour's import alone takes 1-3 s
-    return load_physical(p if p.is_file() else DEFAULT_PHYSICAL, check_names=False).target.distance
+    return load_physical(physical_beside_or_default(rig), check_names=False).target.distance

@@ -201,8 +201,8 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
     out = []
     for slot in sorted(reliefs):
         r_tex = reliefs[slot] / texel_spacing_m
-        e_min = predicted_reliable_min_elevation_deg(r_tex, design=design)
         h = predicted_height_error_texel(r_tex, design)
+        e_min = reliable_elevation_with(h, constants())
         below = int(np.sum(el < e_min))
         name = (names or {}).get(slot, f"slot {slot}")
         rec = {"slot": slot, "name": name, "relief_rms_mm": reliefs[slot] * 1e3, "relief_rms_texel": r_tex,
@@ -219,13 +219,6 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
                                      f"(relief {r_tex:.2f} texel, {rec['height_path']}): {why}")
         out.append(rec)
     return out
-
-
-# pipeline.photometric.PS_DEFAULTS["min_observations"] (the planner imports no pipeline; a test checks
-# they agree): with fewer configurations passing its rules the process stage skips the refinement.
-# At exactly 4 the geometry sessions (docs/experiments/geometry_holdout.md) refined on thesis20_q4_s5
-# (1/4) and not on fib6x6_e8_s1 (1/8: no texel confident), so no higher number is supported yet
-PHOTOMETRIC_CONFIGURATIONS_NEEDED = 4
 
 
 def photometric_check(n_passing: int, n_configurations: int, needed: int, rules: str = "",
