@@ -9,14 +9,18 @@ them:
   allows, pipeline.capture_design, and whether the stereo keeps the relief) its fraction, the
   mean height error / relief of the samples that took it: HEIGHT_ERROR_FRACTION (kept, both
   refinements), LOWRES_ERROR_FRACTION (kept, photometric under a pixel per texel),
-  STEREO_ERROR_FRACTION (kept, neither), LOWRES_SHALLOW_ERROR_FRACTION; a shallow sample without
+  STEREO_ERROR_FRACTION (kept, neither); a shallow sample without
   the photometric refinement keeps the plane (error = relief, nothing fitted);
-- SHALLOW_ERROR_FRACTION and HEIGHT_ERROR_FLOOR_TEXEL: least squares of max(floor, f relief)
-  against the height error of the shallow refined samples (a grid search);
-- REGISTRATION_GAIN: registration on height_err / tan(view elevation), views below 60 deg,
-  through the origin (reliability_fit.fit_registration_gain);
-- POSE_FLOOR_TEXEL: the registration of the views at or above 75 deg with the fitted height
-  part (REGISTRATION_GAIN height_err / tan e) taken out in quadrature, RMS.
+- SHALLOW_ERROR_FRACTION and LOWRES_SHALLOW_ERROR_FRACTION (a shallow sample refined as far as
+  the gloss gate lets its normals in, h = relief (1 - w (1 - f)), w the normal weight the process
+  stage recorded): the mean of 1 - (1 - h / relief) / w over the samples with w >= 0.5;
+- REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN and HIDE_PARALLAX_TEXEL together: for each
+  parallax of a grid, the views below 60 deg split into those where the sample's relief / tan(e)
+  exceeds it (part of the sample hidden) and the others, each set's gain by least squares
+  through the origin of registration on height_err / tan(e) (reliability_fit.fit_registration),
+  POSE_FLOOR_TEXEL from the views at or above 75 deg with the fitted height part (gain x
+  height_err / tan e) taken out in quadrature (RMS); the parallax whose model leaves the least
+  squared registration residual on those views is kept.
 
 The held-out session is then predicted with those constants: per sample the height error and
 reliable_min_elevation_deg (twin.planner.reliability's formulas with the fold's constants),
@@ -44,7 +48,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from geometry_sessions import plan_key  # noqa: E402
-from reliability_fit import fit_registration_gain, registration_points, sample_records, scene_relief_texel  # noqa: E402
+from reliability_fit import POSE_BAND_DEG, fit_registration, sample_records, scene_relief_texel  # noqa: E402
 
 from pipeline.capture_design import capture_design  # noqa: E402
 from pipeline.evaluate import ELEVATION_BANDS_DEG  # noqa: E402
@@ -55,7 +59,6 @@ from twin.planner.rig import DEFAULT_RIG, load_rig  # noqa: E402
 
 HEIGHT_BOUND_TEXEL = 0.3      # issue 38's bound on every default sample's height RMS
 ELEVATION_TOLERANCE_DEG = 5.0  # issue 38's bound on predicted against measured reliable elevation
-POSE_BAND_DEG = 75.0
 
 CURRENT = rel.constants()
 FITTED = tuple(n for n in rel.CONSTANT_NAMES if n not in ("RELIEF_KEPT_TEXEL", "MULTIVIEW_ERROR_FRACTION"))
@@ -64,31 +67,31 @@ FULL = rel.FULL_DESIGN
 # from them: it starts from the constants fitted before issue 38 on two other 1/4 sessions (q4, q4b:
 # docs/experiments/grazing_geometry.md) for what its sessions have no data on, and from none for the
 # paths that model did not have (a fold whose sessions saw no sample take one predicts nothing for it)
-PRE_ISSUE_38 = {"HEIGHT_ERROR_FRACTION": 0.36, "SHALLOW_ERROR_FRACTION": 0.55, "HEIGHT_ERROR_FLOOR_TEXEL": 0.12,
-                "REGISTRATION_GAIN": 0.9, "POSE_FLOOR_TEXEL": 0.05}
+PRE_ISSUE_38 = {"HEIGHT_ERROR_FRACTION": 0.36, "SHALLOW_ERROR_FRACTION": 0.55,
+                "REGISTRATION_GAIN": 0.9, "REGISTRATION_GAIN_HIDDEN": 0.9, "HIDE_PARALLAX_TEXEL": 1.0,
+                "POSE_FLOOR_TEXEL": 0.05}  # (one gain for every view: the parallax then changes nothing)
 FOLD_BASE = dict(CURRENT, **{n: PRE_ISSUE_38.get(n) for n in FITTED})
+
+MIN_WEIGHT_FOR_FIT = 0.5  # a shallow sample's fraction is fitted from the ones its gloss gate let in this far
+
+
+def weight_of(sample: dict) -> float:
+    """The normal weight the process stage gave a sample (1 where it recorded none)."""
+    w = sample.get("normal_weight")
+    return 1.0 if w is None else float(w)
+
 
 # -- the model with explicit constants: twin.planner.reliability's *_with functions
 
-def predict_reliable(relief, k: dict, design=FULL) -> float | None:
-    """The reliable elevation from the relief with the constants ``k``; None where the fold has no
-    constant for the sample's path."""
-    h = rel.height_error_with(relief, design, k)
-    return None if h is None else rel.reliable_elevation_with(h, k)
+def predict_reliable(relief, k: dict, design=FULL, normal_weight=1.0) -> float | None:
+    """The reliable elevation from the relief with the constants ``k`` (``normal_weight``: as far
+    as the gloss gate lets a shallow sample's normals in; 1, matte, is the plan's prediction);
+    None where the fold has no constant for the sample's path."""
+    h = rel.height_error_with(relief, design, k, normal_weight)
+    return None if h is None else rel.reliable_elevation_with(h, k, relief_rms_texel=relief)
 
 
 # -- fitting
-
-def fit_shallow(relief, height_err, f_grid=None, floor_grid=None):
-    """(fraction, floor) minimising sum (max(floor, f r) - h)^2 over the shallow samples."""
-    r, h = np.asarray(relief, float), np.asarray(height_err, float)
-    f_grid = np.arange(0.0, 1.5001, 0.005) if f_grid is None else f_grid
-    floor_grid = np.arange(0.0, 0.3001, 0.0025) if floor_grid is None else floor_grid
-    pred = np.maximum(floor_grid[:, None, None], f_grid[None, :, None] * r[None, None, :])
-    sse = ((pred - h) ** 2).sum(axis=-1)
-    i, j = np.unravel_index(int(np.argmin(sse)), sse.shape)
-    return float(f_grid[j]), float(floor_grid[i])
-
 
 def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
     """The fitted constants from sessions (each {"samples": sample_records(...)}, and its
@@ -104,19 +107,15 @@ def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
         took = [s for s in samples if paths[id(s)] == path]
         if const is None or not took or const == "MULTIVIEW_ERROR_FRACTION":
             continue
-        if path == "shallow refined":
-            k[const], k["HEIGHT_ERROR_FLOOR_TEXEL"] = fit_shallow([s["relief"] for s in took],
-                                                                  [s["height_err"] for s in took])
+        if path in rel.SHALLOW_PATHS:
+            # the matte end: f from the samples the gloss gate let in, h = r (1 - w (1 - f))
+            w = [(s, weight_of(s)) for s in took]
+            fs = [1.0 - (1.0 - s["height_err"] / s["relief"]) / x for s, x in w if x >= MIN_WEIGHT_FOR_FIT]
+            if fs:
+                k[const] = float(np.mean(fs))
         else:
             k[const] = float(np.mean([s["height_err"] / s["relief"] for s in took]))
-    rx, ry = registration_points(samples)
-    if rx.size and rx @ rx > 0:
-        k["REGISTRATION_GAIN"] = fit_registration_gain(rx, ry)
-    g = k["REGISTRATION_GAIN"]
-    top = [r * r - (g * s["height_err"] / math.tan(math.radians(e))) ** 2
-           for s in samples for e, r in s["configs"] if r is not None and e >= POSE_BAND_DEG]
-    if top:
-        k["POSE_FLOOR_TEXEL"] = float(np.sqrt(max(0.0, np.mean(top))))
+    k.update(fit_registration(samples, k))
     return k
 
 
@@ -150,7 +149,7 @@ def band_registration(samples, k: dict | None = None, use_measured_height=False,
                 if r is not None and lo <= e < hi:
                     meas.append(r)
                     if k is not None:
-                        pred.append(None if h is None else float(rel.registration_with(e, h, k)))
+                        pred.append(None if h is None else float(rel.registration_with(e, h, k, s["relief"])))
         rec = {"band_deg": [lo, min(hi, 90)], "n": len(meas),
                "measured": float(np.sqrt(np.mean(np.square(meas)))) if meas else None}
         if k is not None:  # none where a sample of the band has no prediction (a path the fold never saw)
@@ -176,7 +175,10 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
         rows = []
         for s in held["samples"]:
             pred = predict_reliable(s["relief"], k, design)
-            pred_h = rel.reliable_elevation_with(s["height_err"], k)
+            shallow = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]) in rel.SHALLOW_PATHS
+            pred_gated = predict_reliable(s["relief"], k, design, 0.0) if shallow else None
+            pred_proc = predict_reliable(s["relief"], k, design, weight_of(s)) if shallow else pred
+            pred_h = rel.reliable_elevation_with(s["height_err"], k, relief_rms_texel=s["relief"])
             pred_now = predict_reliable(s["relief"], now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
                          "path": rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]),
@@ -185,6 +187,10 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
                          "reliable_measured": s["reliable_measured"], "reliable_status": s["reliable_status"],
                          "view_min": s["view_min"], "view_max": s["view_max"],
                          "reliable_predicted": pred, "gap_deg": reliable_gap(pred, s),
+                         "normal_weight": s.get("normal_weight"),
+                         "reliable_predicted_gated": pred_gated, "gap_gated_deg": reliable_gap(pred_gated, s),
+                         "reliable_predicted_as_processed": pred_proc,
+                         "gap_as_processed_deg": reliable_gap(pred_proc, s),
                          "reliable_predicted_measured_height": pred_h, "gap_measured_height_deg": reliable_gap(pred_h, s),
                          "reliable_predicted_current": pred_now, "gap_current_deg": reliable_gap(pred_now, s)})
         folds.append({"held_out": held["name"], "fitted_on": [s["name"] for s in train], "constants": k,
@@ -252,6 +258,8 @@ def load(out: Path, names=None) -> list:
         man_path = out / rec["manifest"]
         photo = photometric_record(json.loads(man_path.read_text()), [s["name"] for s in samples]) \
             if man_path.exists() else None
+        for smp, ph in zip(samples, (photo or {}).get("samples", [])):
+            smp["normal_weight"] = ph["normal_weight"] if ph["name"] == smp["name"] else None
         design, design_rec = session_design(out, rec, rig, spacing)
         sessions.append({"name": name, "design": rec, "design_model": design, "capture_design": design_rec,
                          "samples": samples, "photometric": photo,
@@ -309,15 +317,18 @@ def report(sessions: list, folds: list, folds_scale: list | None = None) -> str:
     L.append("\n### Held out: per session and sample\n")
     sc = {(fo["held_out"], r["name"]): r for fo in folds_scale or [] for r in fo["samples"]}
     L.append("| held out | sample | relief | heights | height RMS (measured / predicted) | < 0.3 | reliable elev. measured | "
-             "predicted (fold) | gap | predicted from measured height | gap | predicted (same-scale fold) | gap | "
+             "predicted (fold) | gap | normal weight (processed) | predicted if gated | gap as processed | "
+             "predicted from measured height | gap | predicted (same-scale fold) | gap | "
              "predicted (constants now) | gap |")
-    L.append("| --- |" + " --- |" * 14)
+    L.append("| --- |" + " --- |" * 17)
     for fo in folds:
         for r in fo["samples"]:
             q = sc.get((fo["held_out"], r["name"]))
             L.append(f"| {fo['held_out']} | {r['name']} | {r['relief']:.3f} | {r['path']} | {r['height_err']:.3f} / "
                      f"{_f(r['height_err_predicted'], '.3f')} | {'yes' if r['height_ok'] else 'NO'} | {_meas(r)} | "
                      f"{_f(r['reliable_predicted'], '.1f')} | {_f(r['gap_deg'], '.1f')} | "
+                     f"{_f(r['normal_weight'])} | {_f(r['reliable_predicted_gated'], '.1f')} | "
+                     f"{_f(r['gap_as_processed_deg'], '.1f')} | "
                      f"{r['reliable_predicted_measured_height']:.1f} | {_f(r['gap_measured_height_deg'], '.1f')} | "
                      + (f"{_f(q['reliable_predicted'], '.1f')} | {_f(q['gap_deg'], '.1f')} | " if q else "- | - | ")
                      + f"{_f(r['reliable_predicted_current'], '.1f')} | {_f(r['gap_current_deg'], '.1f')} |")
@@ -344,6 +355,15 @@ def report(sessions: list, folds: list, folds_scale: list | None = None) -> str:
             cells.append("-" if sp["median"] is None else f"{sp['median']:.2f} [{sp['min']:.2f}, {sp['max']:.2f}]"
                          + ("" if sp["n"] == len(rr) else f" ({sp['n']} of {len(rr)})"))
         L.append(f"| {n} | " + " | ".join(cells) + " |")
+    L.append("\n### Held-out gap per height path (deg; the fold's prediction against the measured reliable elevation)\n")
+    L.append("| path | samples | gap median | 90th percentile | max | over 5 deg | as processed: median | 90th "
+             "percentile | max | over 5 deg |")
+    L.append("| --- |" + " --- |" * 9)
+    proc = path_gaps(folds, "gap_as_processed_deg")
+    for path, g in path_gaps(folds).items():
+        q = proc.get(path)
+        L.append(f"| {path} | {g['n']} | {g['median']:.1f} | {g['p90']:.1f} | {g['max']:.1f} | {g['over']} | "
+                 + (f"{q['median']:.1f} | {q['p90']:.1f} | {q['max']:.1f} | {q['over']} |" if q else "- | - | - | - |"))
     L.append("\n### Photometric refinement as processed (manifest heightfield.refine)\n")
     L.append("| session | configurations used | " + " | ".join(f"{n}: residual / weight" for n in names) +
              " | multi-view refinement on | note |")
@@ -364,13 +384,29 @@ def report(sessions: list, folds: list, folds_scale: list | None = None) -> str:
     return "\n".join(L)
 
 
+def path_gaps(folds: list, key="gap_deg") -> dict:
+    """Per height path (the order of twin.planner.reliability.PATH_CONSTANT): how far the folds'
+    predicted reliable elevations lie from the measured ones over the held-out samples that took it
+    (n, median, 90th percentile, max, how many over ELEVATION_TOLERANCE_DEG); ``key``: the plan's
+    prediction ('gap_deg') or the one given the gloss gate's outcome ('gap_as_processed_deg')."""
+    out = {}
+    for path in rel.PATH_CONSTANT:
+        g = [r[key] for fo in folds for r in fo["samples"] if r["path"] == path and r[key] is not None]
+        if g:
+            out[path] = {"n": len(g), "median": float(np.median(g)), "p90": float(np.percentile(g, 90)),
+                         "max": float(np.max(g)), "over": int(sum(x > ELEVATION_TOLERANCE_DEG for x in g))}
+    return out
+
+
 def checks(folds: list) -> dict:
     height_fail = [(fo["held_out"], r["name"], r["height_err"]) for fo in folds for r in fo["samples"]
                    if not r["height_ok"]]
-    gap_fail = [(fo["held_out"], r["name"], r["gap_deg"]) for fo in folds for r in fo["samples"]
-                if r["gap_deg"] is None or r["gap_deg"] > ELEVATION_TOLERANCE_DEG]
+    gap_fail, proc_fail = ([(fo["held_out"], r["name"], r[key]) for fo in folds for r in fo["samples"]
+                            if r[key] is None or r[key] > ELEVATION_TOLERANCE_DEG]
+                           for key in ("gap_deg", "gap_as_processed_deg"))
     n = sum(len(fo["samples"]) for fo in folds)
-    return {"n_session_samples": n, "height_failures": height_fail, "elevation_failures": gap_fail}
+    return {"n_session_samples": n, "height_failures": height_fail, "elevation_failures": gap_fail,
+            "elevation_failures_as_processed": proc_fail}
 
 
 def main(argv=None):
@@ -395,16 +431,19 @@ def main(argv=None):
     print(f"height RMS >= {HEIGHT_BOUND_TEXEL}: {len(ch['height_failures'])} of {ch['n_session_samples']} "
           f"held-out samples: " + ", ".join(f"{a}/{b} {c:.3f}" for a, b, c in ch["height_failures"]))
     for label, c_ in (("all other sessions", ch), ("the other sessions of its scale", ch_scale)):
-        print(f"reliable elevation off by > {ELEVATION_TOLERANCE_DEG:g} deg, fitted on {label}: "
-              f"{len(c_['elevation_failures'])} of {c_['n_session_samples']}: "
-              + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in c_["elevation_failures"]))
+        for what, key in (("", "elevation_failures"), (" (given the gloss gate's outcome)",
+                                                       "elevation_failures_as_processed")):
+            print(f"reliable elevation off by > {ELEVATION_TOLERANCE_DEG:g} deg{what}, fitted on {label}: "
+                  f"{len(c_[key])} of {c_['n_session_samples']}: "
+                  + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in c_[key]))
     for sc_ in sorted({scale_of(s) for s in sessions}):
         k_ = fit_constants([s for s in sessions if scale_of(s) == sc_])
         print(f"constants fitted on the {sc_} sessions: " + ", ".join(f"{c} {_f(k_[c], '.3f')}" for c in FITTED))
     (out / "holdout.json").write_text(json.dumps({"sessions": [{k: v for k, v in s.items()} for s in sessions],
                                                   "folds": folds, "folds_same_scale": folds_scale,
                                                   "constants_all": allk, "constants_now": CURRENT,
-                                                  "checks": ch, "checks_same_scale": ch_scale}, indent=1, default=str))
+                                                  "checks": ch, "checks_same_scale": ch_scale,
+                                                  "gap_per_path": path_gaps(folds)}, indent=1, default=str))
     return 0
 
 

@@ -56,6 +56,27 @@ SESSIONS = [
      "subset": None, "scale": "1/8", "spp": 8, "seed": 6, "why": "a view-rich fibonacci plan (44 configurations) at 1/8"},
     {"name": "thesis20_q4_s5", "plan": ["--pattern", "thesis"], "subset": ("random", 20, 5),
      "scale": "1/4", "spp": 8, "seed": 5, "why": "a random 20 of the thesis plan at 1/4"},
+    # two more 1/4 designs with both refinements and views under 15 deg (added when fibonacci 8x8's
+    # refined corduroy registered 20 % better at low views than the model): 7 passing configurations
+    # whose lights span 3 dimensions well (spread 0.87), and 5 whose lights barely do (0.29)
+    {"name": "thesis20_q4_s7", "plan": ["--pattern", "thesis"], "subset": ("random", 20, 7),
+     "scale": "1/4", "spp": 8, "seed": 7, "why": "another random 20 of the thesis plan at 1/4 (7 pass, well spread)"},
+    {"name": "thesis20_q4_s11", "plan": ["--pattern", "thesis"], "subset": ("random", 20, 11),
+     "scale": "1/4", "spp": 8, "seed": 11, "why": "a random 20 of the thesis plan at 1/4 (5 pass, lights spread 0.29)"},
+    # and two more 1/8 designs refined by the normals alone (thesis 30 and fibonacci 10x6 were the only two)
+    {"name": "thesis30r_e8_s13", "plan": ["--pattern", "thesis"], "subset": ("random", 30, 13),
+     "scale": "1/8", "spp": 8, "seed": 13, "why": "another random 30 of the thesis plan at 1/8 (7 pass)"},
+    {"name": "thesis24r_e8_s8", "plan": ["--pattern", "thesis"], "subset": ("random", 24, 8),
+     "scale": "1/8", "spp": 8, "seed": 8, "why": "a random 24 of the thesis plan at 1/8 (8 pass)"},
+    # and four fibonacci designs of other view and light counts, two at each scale
+    {"name": "fib7x7_q4_s9", "plan": ["--pattern", "fibonacci", "--n-views", "7", "--n-lights", "7"],
+     "subset": None, "scale": "1/4", "spp": 8, "seed": 9, "why": "fibonacci 7x7 (30 configurations, 10 pass) at 1/4"},
+    {"name": "fib6x8_q4_s10", "plan": ["--pattern", "fibonacci", "--n-views", "6", "--n-lights", "8"],
+     "subset": None, "scale": "1/4", "spp": 8, "seed": 10, "why": "fibonacci 6x8 (34 configurations, 6 pass) at 1/4"},
+    {"name": "fib9x5_e8_s12", "plan": ["--pattern", "fibonacci", "--n-views", "9", "--n-lights", "5"],
+     "subset": None, "scale": "1/8", "spp": 8, "seed": 12, "why": "fibonacci 9x5 (40 configurations, 6 pass) at 1/8"},
+    {"name": "fib12x4_e8_s14", "plan": ["--pattern", "fibonacci", "--n-views", "12", "--n-lights", "4"],
+     "subset": None, "scale": "1/8", "spp": 8, "seed": 14, "why": "fibonacci 12x4 (44 configurations, 11 pass) at 1/8"},
 ]
 
 

@@ -4,10 +4,12 @@ For each EVAL_JSON (``rigtwin evaluate --json``) of a session of SCENE: per samp
 (RMS of the truth's heights over the extract), the measured height error, and per configuration
 the registration against height_error / tan(view elevation). Prints the fitted
 HEIGHT_ERROR_FRACTION (height error over relief, samples whose relief exceeds the floor) and
-REGISTRATION_GAIN (least squares through the origin of registration on height_err / tan e, views
-below 60 deg), then, with the constants twin.planner.reliability holds now, each sample's predicted
+the registration's constants (fit_registration: REGISTRATION_GAIN and REGISTRATION_GAIN_HIDDEN,
+least squares through the origin of registration on height_err / tan e over the views below 60
+deg that see the whole sample and those its relief hides part of, split at HIDE_PARALLAX_TEXEL,
+the grid's best; POSE_FLOOR_TEXEL from the views at or above 75 deg), then, with the constants twin.planner.reliability holds now, each sample's predicted
 reliable_min_elevation_deg against the measured one. The functions (scene_relief_texel,
-sample_records, registration_points, fit_registration_gain) are what benchmarks/geometry_holdout.py
+sample_records, registration_points, fit_registration_gain, fit_registration) are what benchmarks/geometry_holdout.py
 fits its leave-one-session-out folds with.
 
 Run: .venv/bin/python benchmarks/reliability_fit.py EVAL_JSON [EVAL_JSON ...] [--scene S]
@@ -22,11 +24,14 @@ import numpy as np
 
 from pipeline.evaluate import reliable_min_elevation
 from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
-from twin.planner.reliability import predicted_reliable_min_elevation_deg, relief_from_scene
+from twin.planner import reliability as rel
+from twin.planner.reliability import constants, predicted_reliable_min_elevation_deg, relief_from_scene
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.simulator.scene import DEFAULT_SCENE, load_scene
 
-MAX_FIT_ELEVATION_DEG = 60.0   # registration points of views below this enter the gain's fit
+MAX_FIT_ELEVATION_DEG = 60.0   # registration points of views below this enter the gains' fit
+POSE_BAND_DEG = 75.0           # views at or above this give the pose floor
+HIDE_PARALLAX_GRID = tuple(round(0.5 + 0.1 * i, 1) for i in range(16))  # 0.5 to 2.0 texel
 
 
 def scene_relief_texel(scene_path=DEFAULT_SCENE) -> dict:
@@ -70,17 +75,49 @@ def fit_registration_gain(rx, ry) -> float:
     return float(rx @ ry / (rx @ rx))
 
 
+def fit_registration(samples: list, k: dict, grid=HIDE_PARALLAX_GRID) -> dict:
+    """REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN, HIDE_PARALLAX_TEXEL and POSE_FLOOR_TEXEL (the
+    docstring of benchmarks/geometry_holdout.py); {} (``k``'s stay) where the samples have no registration points."""
+    rx, _ry = registration_points(samples)
+    if not (rx.size and rx @ rx > 0):
+        return {}
+    pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e < MAX_FIT_ELEVATION_DEG]
+    top_pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e >= POSE_BAND_DEG]
+    best = None
+    for par in grid:
+        kk = dict(k, HIDE_PARALLAX_TEXEL=par)
+        split = {True: ([], []), False: ([], [])}  # hidden?: (height_err / tan e, registration)
+        for s, e, r in pts:
+            xs, ys = split[e < rel.hide_elevation_deg(s["relief"], kk)]
+            xs.append(s["height_err"] / math.tan(math.radians(e)))
+            ys.append(r)
+        g_seen, g_hid = (fit_registration_gain(*split[h]) if split[h][0] and any(split[h][0]) else None
+                         for h in (False, True))
+        kk["REGISTRATION_GAIN"] = g_seen if g_seen is not None else g_hid
+        kk["REGISTRATION_GAIN_HIDDEN"] = g_hid if g_hid is not None else g_seen
+        top = [r * r - float(rel.registration_height_part(e, s["height_err"], s["relief"], kk)) ** 2
+               for s, e, r in top_pts]
+        if top:
+            kk["POSE_FLOOR_TEXEL"] = float(np.sqrt(max(0.0, np.mean(top))))
+        sse = sum((float(rel.registration_with(e, s["height_err"], kk, s["relief"])) - r) ** 2 for s, e, r in pts)
+        if best is None or sse < best[0]:
+            best = (sse, {n: kk[n] for n in ("REGISTRATION_GAIN", "REGISTRATION_GAIN_HIDDEN", "HIDE_PARALLAX_TEXEL",
+                                             "POSE_FLOOR_TEXEL")})
+    return best[1]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("evals", nargs="+")
     ap.add_argument("--scene", default=str(DEFAULT_SCENE))
     a = ap.parse_args(argv)
     relief = scene_relief_texel(a.scene)
-    hx, hy, rx, ry = [], [], [], []
+    hx, hy, rx, ry, all_samples = [], [], [], [], []
     for path in a.evals:
         ev = json.loads(open(path).read())
         print(f"== {path}")
         samples = sample_records(ev, relief)
+        all_samples.extend(samples)
         for s in samples:
             hx.append(s["relief"])
             hy.append(s["height_err"])
@@ -94,7 +131,9 @@ def main(argv=None):
         ry.extend(y)
     hx, hy = np.asarray(hx), np.asarray(hy)
     print(f"height error / relief per sample: {', '.join(f'{v:.2f}' for v in hy / hx)}")
-    print(f"REGISTRATION_GAIN fit (through the origin, {len(rx)} points): {fit_registration_gain(rx, ry):.3f}")
+    print(f"one gain for every view (through the origin, {len(rx)} points): {fit_registration_gain(rx, ry):.3f}")
+    k = fit_registration(all_samples, constants())
+    print("the registration's constants: " + ", ".join(f"{n} {v:.3f}" for n, v in k.items()))
 
 
 if __name__ == "__main__":

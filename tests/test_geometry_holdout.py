@@ -26,7 +26,7 @@ def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL
     samples, heights = [], []
     for name, r in RELIEF.items():
         h = height_scale * rel.height_error_with(r, design, k)
-        reg = rel.registration_with(ELEV, h, k) * (1 + noise * rng.standard_normal(len(ELEV)))
+        reg = rel.registration_with(ELEV, h, k, r) * (1 + noise * rng.standard_normal(len(ELEV)))
         samples.append({"name": name, "by_configuration": [{"view_elevation_deg": e, "registration_rms_texel": float(x)}
                                                           for e, x in zip(ELEV, reg)]})
         heights.append(h)
@@ -38,15 +38,19 @@ def session(name, ev):
 
 
 def test_known_relation_recovered():
-    truth = dict(gh.CURRENT, HEIGHT_ERROR_FRACTION=0.42, SHALLOW_ERROR_FRACTION=0.8, HEIGHT_ERROR_FLOOR_TEXEL=0.1,
-                 REGISTRATION_GAIN=1.1, POSE_FLOOR_TEXEL=0.06)
+    truth = dict(gh.CURRENT, HEIGHT_ERROR_FRACTION=0.42, SHALLOW_ERROR_FRACTION=0.8,
+                 REGISTRATION_GAIN=1.1, REGISTRATION_GAIN_HIDDEN=0.8, HIDE_PARALLAX_TEXEL=1.2, POSE_FLOOR_TEXEL=0.06)
     sessions = [session(f"s{i}", synthetic_eval(truth, seed=i)) for i in range(4)]
     k = gh.fit_constants(sessions)
     assert k["HEIGHT_ERROR_FRACTION"] == pytest.approx(0.42, abs=1e-9)
-    assert k["SHALLOW_ERROR_FRACTION"] == pytest.approx(0.8, abs=0.006)
-    assert k["HEIGHT_ERROR_FLOOR_TEXEL"] == pytest.approx(0.1, abs=0.003)
+    assert k["SHALLOW_ERROR_FRACTION"] == pytest.approx(0.8, abs=1e-9)
     # through the origin on hypot(pose, g x): a little above g where x is small against the pose floor
     assert k["REGISTRATION_GAIN"] == pytest.approx(1.1, rel=0.03)
+    assert k["REGISTRATION_GAIN_HIDDEN"] == pytest.approx(0.8, rel=0.03)
+    # the views fix the parallax only to within their spacing: 1.1 and below would hide the leather's
+    # 12 deg view, 1.4 and above leave the corduroy's 30 deg one seen (1.3 differs from the truth's
+    # 1.2 only on the shantung's 6 deg view, where the envelope's floor makes the two agree to 3 %)
+    assert 1.2 <= k["HIDE_PARALLAX_TEXEL"] <= 1.3
     assert k["POSE_FLOOR_TEXEL"] == pytest.approx(0.06, rel=0.05)
     # the held-out prediction of a session made by the same model is its measured reliable elevation
     for fo in gh.loo(sessions):

@@ -51,7 +51,9 @@ def test_registration_is_finite_at_the_zenith_and_at_5_deg(el):
 
 def test_reliability_model_at_the_ends_of_the_hemisphere():
     assert np.isfinite(predicted_registration_texel([5.0, 90.0, 0.0], 0.5)).all()
-    assert 0 < predicted_reliable_min_elevation_deg(0.0) < 15  # a flat sample: the floor only
+    # a flat sample: no height error, only the pose floor (under half a texel): reliable at every elevation
+    assert predicted_reliable_min_elevation_deg(0.0) == 0.0
+    assert 0 < predicted_reliable_min_elevation_deg(0.05) < 15
     assert reliable_min_elevation([90.0, 5.0], [0.05, 0.4]) == (5.0, "lower_bound")
 
 

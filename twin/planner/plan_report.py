@@ -284,12 +284,17 @@ def reliability_html(rel) -> str:
     head = ("sample", "relief RMS (mm)", "heights (process stage)", "predicted height error (texel)",
             "reliable down to (deg)", "configurations below")
     rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", escape(r.get("height_path", "refined")),
-               f"{r['predicted_height_error_texel']:.2f}", f"{r['predicted_reliable_min_elevation_deg']:.0f}",
+               f"{r['predicted_height_error_texel']:.2f}",
+               f"{r['predicted_reliable_min_elevation_deg']:.0f}" + (
+                   f" ({r['predicted_reliable_min_elevation_deg_gated']:.0f} if gated)"
+                   if r.get("predicted_reliable_min_elevation_deg_gated") is not None else ""),
                f"{r['configurations_below']} ({r['fraction_below']:.0%})") for r in rel)
     return ("<h2>Registration reliability (predicted)</h2><p>Lowest view elevation at which each sample's "
             "texture registers to half a texel, from its expected relief and what the process stage can do "
             "with this design (twin.planner.reliability; heights: 'refined' or 'shallow refined' where a "
-            "refinement runs, 'stereo' or 'plane' where none can).</p>"
+            "refinement runs, 'stereo' or 'plane' where none can). A shallow sample is refined only if its "
+            "normals pass the gloss gate, which its gloss decides: 'if gated' is its reliable elevation "
+            "when they do not (its heights stay the plane).</p>"
             + table(rows, head=head))
 
 

@@ -7,14 +7,24 @@ shallow one the plane, which the photometric refinement recovers in part on a ma
 on a glossy one), so the lowest elevation at which a sample still registers to
 ``REGISTRATION_BOUND_TEXEL`` follows from its expected relief alone:
 
-    height_err  = max(HEIGHT_ERROR_FLOOR_TEXEL, f * relief_rms), f = HEIGHT_ERROR_FRACTION when
-                  relief_rms > RELIEF_KEPT_TEXEL (the stereo keeps it), else SHALLOW_ERROR_FRACTION
-                  (the stereo's plane, refined by the textures' shading where the sample is matte)
-                  -- for a design the process stage can refine (``Design``). Where it cannot,
-                  the sample takes another path (``height_path``) with its own f (PATH_CONSTANT);
-                  a shallow sample without the photometric refinement keeps the stereo's plane,
-                  height_err = relief_rms exactly
-    registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (REGISTRATION_GAIN * height_err / tan e)^2)
+    height_err  = f * relief_rms, f = HEIGHT_ERROR_FRACTION when relief_rms > RELIEF_KEPT_TEXEL
+                  (the stereo keeps it), else SHALLOW_ERROR_FRACTION (the stereo's plane, refined
+                  by the textures' shading) -- for a design the process stage can refine
+                  (``Design``). Where it cannot, the sample takes another path (``height_path``)
+                  with its own f (PATH_CONSTANT); a shallow sample without the photometric
+                  refinement keeps the stereo's plane, height_err = relief_rms exactly. A shallow
+                  sample is refined only as far as its normals pass the gloss gate (the process
+                  stage's normal weight w, 0 for a gloss the Lambertian fit cannot explain):
+                  height_err = relief_rms (1 - w (1 - f)). Its gloss is not known before the
+                  capture, so the plan gives both ends: w = 1 (matte, the prediction) and w = 0
+                  (gated: the plane)
+    registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (g(e) x)^2)
+    g(e) x = REGISTRATION_GAIN x (x = height_err / tan e) down to the elevation where the
+             sample's relief starts hiding part of it (parallax relief_rms / tan e =
+             HIDE_PARALLAX_TEXEL), REGISTRATION_GAIN_HIDDEN x below it, never less than at that
+             elevation: the texels a view does not see are not registered by it, and they are the
+             deepest ones, where the height error concentrates (on the refined corduroy, half of
+             it in the lowest fifth)
     reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
 
 The constants are measured against ``rigtwin evaluate``'s height RMS and
@@ -45,10 +55,9 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 #   - 'refined' (kept by the stereo, both refinements: 1/4): the corduroy, 0.75 texel of relief,
 #     0.266 and 0.289 texel of error (0.36, 0.39 of it);
 #   - 'shallow refined' (the stereo's plane, refined by the shading: 1/4, 5 or more configurations
-#     passing): only fibonacci 8x8 of the six takes it (cotton 0.49, leather 0.50 of their relief,
-#     the glossy shantung gated out: 0.131), which fits 0.61 with no floor; the earlier two
-#     sessions' 0.55 and floor 0.12 (a shallow glossy sample keeps the plane) are kept, as no
-#     held-out session checks either;
+#     passing) and 'shallow, low resolution': f from the samples the gate let through (normal weight
+#     w >= 0.5: f = 1 - (1 - height_err / relief) / w); the glossy shantung is gated out (w 0-0.04) on
+#     most designs and keeps its plane, 0.13 texel;
 #   - 'photometric, low resolution' and 'shallow, low resolution' (1/8: the stereo's images have
 #     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel);
 #   - 'stereo' (kept, neither refinement: fibonacci 6x6 and grid 3x3 at 1/8): 0.673, 0.671 texel;
@@ -57,17 +66,25 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # above with the height part taken out.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
 HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372; folds 0.356-0.387)
-SHALLOW_ERROR_FRACTION = 0.55    # of a relief the stereo drops, refined (the earlier sessions'; see above)
-HEIGHT_ERROR_FLOOR_TEXEL = 0.12  # a shallow glossy sample keeps the plane (shantung: 0.131)
-REGISTRATION_GAIN = 0.90         # fit 0.896; folds 0.887-0.906
-POSE_FLOOR_TEXEL = 0.03          # fit 0.030; folds 0.024-0.034
+SHALLOW_ERROR_FRACTION = 0.49    # of a relief the stereo drops, refined, normals let in by the gloss gate (fit 0.485)
+REGISTRATION_GAIN = 1.01         # views that see the whole sample (fit 1.013)
+POSE_FLOOR_TEXEL = 0.027         # (fit 0.027)
 STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900)
 LOWRES_ERROR_FRACTION = 0.57     # kept, photometric under a pixel per texel (fit 0.569: thesis 30 0.62, fibonacci 10x6 0.52)
-LOWRES_SHALLOW_ERROR_FRACTION = 0.81  # shallow, photometric under a pixel per texel (fit 0.813)
+LOWRES_SHALLOW_ERROR_FRACTION = 0.77  # shallow, photometric under a pixel per texel (fit 0.774)
 # kept, the multi-view refinement alone (no design of the set): its 1.31 px per texel measurement on
 # the corduroy before the photometric refinement existed (pipeline.mvs_refine: 0.469 of 0.747 texel)
 MULTIVIEW_ERROR_FRACTION = 0.63
 HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: the plan warns above it
+# The registration counts the texels a view sees (pipeline.evaluate): where a relief hides some, they
+# are its deepest, which carry more than their share of the height error (the refined corduroy: its
+# lowest 20 % of texels 47-54 % of the squared error), so the gain there is lower. A view hides part
+# of a sample when its parallax, relief_rms / tan(e), exceeds HIDE_PARALLAX_TEXEL (the truth's
+# visible fraction, averaged over azimuth: the corduroy 0.97 at 36 deg, parallax 1.0; the leather
+# 0.97 at 18 deg, 0.7). The three are fitted together, on views below 60 deg (the parallax by a grid
+# search, folds 1.0-1.3); before, one gain for every view (0.90) ran low on the views that see everything.
+REGISTRATION_GAIN_HIDDEN = 0.86   # views below the hiding elevation (fit 0.864)
+HIDE_PARALLAX_TEXEL = 1.0        # (fit 1.0)
 
 # each path's constant (None: the plane, whose error is the relief itself)
 PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
@@ -76,7 +93,8 @@ PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ER
                  "shallow, low resolution": "LOWRES_SHALLOW_ERROR_FRACTION", "plane": None}
 CONSTANT_NAMES = ("RELIEF_KEPT_TEXEL", "HEIGHT_ERROR_FRACTION", "MULTIVIEW_ERROR_FRACTION", "LOWRES_ERROR_FRACTION",
                   "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "LOWRES_SHALLOW_ERROR_FRACTION",
-                  "HEIGHT_ERROR_FLOOR_TEXEL", "REGISTRATION_GAIN", "POSE_FLOOR_TEXEL")
+                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_HIDDEN", "HIDE_PARALLAX_TEXEL",
+                  "POSE_FLOOR_TEXEL")
 
 
 def constants() -> dict:
@@ -116,47 +134,97 @@ def height_path(relief_rms_texel: float, design: Design = FULL_DESIGN, relief_ke
     return "plane"
 
 
-def height_error_with(relief_rms_texel: float, design: Design, k: dict) -> float | None:
+SHALLOW_PATHS = ("shallow refined", "shallow, low resolution")  # refined as far as the gloss gate lets them
+
+
+def height_error_with(relief_rms_texel: float, design: Design, k: dict, normal_weight: float = 1.0) -> float | None:
     """The height error (texel RMS) with the constants ``k`` (names of CONSTANT_NAMES); None where
-    the path's constant is None (a fit that saw no sample take it)."""
+    the path's constant is None (a fit that saw no sample take it). ``normal_weight``: how far
+    the gloss gate lets a shallow sample's normals in (1: matte, 0: gated, the plane; a relief
+    the stereo kept is fused at full weight whatever its residual)."""
     if not (math.isfinite(relief_rms_texel) and relief_rms_texel >= 0):
         raise RigTwinError(f"relief must be a finite number >= 0 texel, got {relief_rms_texel}")
-    name = PATH_CONSTANT[height_path(relief_rms_texel, design, k["RELIEF_KEPT_TEXEL"])]
+    if not 0.0 <= normal_weight <= 1.0:
+        raise RigTwinError(f"normal weight must be in [0, 1], got {normal_weight}")
+    path = height_path(relief_rms_texel, design, k["RELIEF_KEPT_TEXEL"])
+    name = PATH_CONSTANT[path]
     if name is None:
         return float(relief_rms_texel)  # the stereo's plane: its error is the relief itself
     if k[name] is None:
         return None
-    return max(k["HEIGHT_ERROR_FLOOR_TEXEL"], k[name] * relief_rms_texel)
+    f = k[name]
+    if path in SHALLOW_PATHS:
+        f = 1.0 - normal_weight * (1.0 - f)
+    return f * relief_rms_texel
 
 
-def registration_with(elevation_deg, height_err_texel, k: dict) -> np.ndarray:
+def hide_elevation_deg(relief_rms_texel: float, k: dict) -> float:
+    """The view elevation (deg) below which a relief hides part of its sample: where its parallax
+    relief / tan(e) reaches HIDE_PARALLAX_TEXEL (0 for a flat sample)."""
+    return math.degrees(math.atan2(max(0.0, float(relief_rms_texel)), k["HIDE_PARALLAX_TEXEL"]))
+
+
+def registration_height_part(elevation_deg, height_err_texel, relief_rms_texel: float, k: dict) -> np.ndarray:
+    """The height error's part of the registration (texel) at each elevation, x = height_err /
+    tan(e): REGISTRATION_GAIN x down to ``hide_elevation_deg``, REGISTRATION_GAIN_HIDDEN x below
+    it, never less than at the hiding elevation (the step's envelope: a view lower than another
+    does not register better, and the hiding grows gradually, not at one elevation)."""
     e = np.radians(np.clip(np.asarray(elevation_deg, float), 1e-3, 90.0))
     with np.errstate(divide="ignore"):
-        return np.hypot(k["POSE_FLOOR_TEXEL"], k["REGISTRATION_GAIN"] * height_err_texel / np.tan(e))
+        x = height_err_texel / np.tan(e)
+    x_hide = _x_hide(height_err_texel, relief_rms_texel, k)
+    seen = k["REGISTRATION_GAIN"] * np.minimum(x, x_hide)
+    return np.where(x > x_hide, np.maximum(k["REGISTRATION_GAIN_HIDDEN"] * x, seen), seen)
 
 
-def reliable_elevation_with(height_err_texel: float, k: dict, bound=REGISTRATION_BOUND_TEXEL) -> float:
-    """The elevation (deg) where ``registration_with`` reaches ``bound``; 90 when even the zenith
-    does not meet it."""
+def _x_hide(height_err_texel: float, relief_rms_texel: float, k: dict) -> float:
+    """height_err / tan(hide elevation) (inf for a flat sample: it hides nothing)."""
+    if not relief_rms_texel > 0:
+        return math.inf
+    return height_err_texel * k["HIDE_PARALLAX_TEXEL"] / relief_rms_texel
+
+
+def registration_with(elevation_deg, height_err_texel, k: dict, relief_rms_texel: float = 0.0) -> np.ndarray:
+    """The registration RMS (texel) at each elevation of a sample with this height error and relief."""
+    return np.hypot(k["POSE_FLOOR_TEXEL"], registration_height_part(elevation_deg, height_err_texel,
+                                                                    relief_rms_texel, k))
+
+
+def reliable_elevation_with(height_err_texel: float, k: dict, bound=REGISTRATION_BOUND_TEXEL,
+                            relief_rms_texel: float = 0.0) -> float:
+    """The elevation (deg) where ``registration_with`` reaches ``bound`` (it grows monotonically
+    as the view descends); 90 when even the zenith does not meet it."""
     room = bound ** 2 - k["POSE_FLOOR_TEXEL"] ** 2
     if room <= 0:
         return 90.0
-    return math.degrees(math.atan2(k["REGISTRATION_GAIN"] * height_err_texel, math.sqrt(room)))
+    room = math.sqrt(room)
+    x_hide = _x_hide(height_err_texel, relief_rms_texel, k)
+    g, g_hid = k["REGISTRATION_GAIN"], k["REGISTRATION_GAIN_HIDDEN"]
+    if g * x_hide >= room:                 # it crosses where the view sees the whole sample
+        x = room / g
+    elif g_hid * x_hide >= room:           # a higher hidden gain: it jumps over the bound at the step
+        x = x_hide
+    elif g_hid > 0:
+        x = room / g_hid
+    else:
+        return 0.0
+    return math.degrees(math.atan2(height_err_texel, x))
 
 
 def predicted_height_error_texel(relief_rms_texel: float, design: Design = FULL_DESIGN) -> float:
     return height_error_with(relief_rms_texel, design, constants())
 
 
-def predicted_registration_texel(elevation_deg, height_err_texel) -> np.ndarray:
-    return registration_with(elevation_deg, height_err_texel, constants())
+def predicted_registration_texel(elevation_deg, height_err_texel, relief_rms_texel: float = 0.0) -> np.ndarray:
+    return registration_with(elevation_deg, height_err_texel, constants(), relief_rms_texel)
 
 
 def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRATION_BOUND_TEXEL,
                                          design: Design = FULL_DESIGN) -> float:
     """The elevation (deg) where ``predicted_registration_texel`` reaches ``bound``; 90 when even
     the zenith does not meet it."""
-    return reliable_elevation_with(predicted_height_error_texel(relief_rms_texel, design), constants(), bound)
+    return reliable_elevation_with(predicted_height_error_texel(relief_rms_texel, design), constants(), bound,
+                                   relief_rms_texel)
 
 
 def parse_relief_mm(spec: str) -> dict:
@@ -202,13 +270,19 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
     for slot in sorted(reliefs):
         r_tex = reliefs[slot] / texel_spacing_m
         h = predicted_height_error_texel(r_tex, design)
-        e_min = reliable_elevation_with(h, constants())
+        e_min = reliable_elevation_with(h, constants(), relief_rms_texel=r_tex)
         below = int(np.sum(el < e_min))
         name = (names or {}).get(slot, f"slot {slot}")
+        path = height_path(r_tex, design)
         rec = {"slot": slot, "name": name, "relief_rms_mm": reliefs[slot] * 1e3, "relief_rms_texel": r_tex,
-               "predicted_height_error_texel": h, "height_path": height_path(r_tex, design),
+               "predicted_height_error_texel": h, "height_path": path,
                "predicted_reliable_min_elevation_deg": e_min, "configurations_below": below,
-               "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None}
+               "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None,
+               # the other end for a shallow sample: its gloss gates the shading out, its heights stay the plane
+               "predicted_reliable_min_elevation_deg_gated": None}
+        if path in SHALLOW_PATHS:
+            rec["predicted_reliable_min_elevation_deg_gated"] = reliable_elevation_with(r_tex, constants(),
+                                                                                     relief_rms_texel=r_tex)
         if below:
             rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) view below "
                               f"{e_min:.0f} deg, where registration is predicted over {REGISTRATION_BOUND_TEXEL} texel "
