@@ -14,9 +14,10 @@ them:
 - SHALLOW_ERROR_FRACTION and LOWRES_SHALLOW_ERROR_FRACTION (a shallow sample refined as far as
   the gloss gate lets its normals in, h = relief (1 - w (1 - f)), w the normal weight the process
   stage recorded): the mean of 1 - (1 - h / relief) / w over the samples with w >= 0.5;
-- REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN and HIDE_PARALLAX_TEXEL together: for each
+- REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN(_REFINED) and HIDE_PARALLAX_TEXEL together: for each
   parallax of a grid, the views below 60 deg split into those where the sample's relief / tan(e)
-  exceeds it (part of the sample hidden) and the others, each set's gain by least squares
+  exceeds it (part of the sample hidden: _REFINED where both refinements worked on the relief,
+  twin.planner.reliability.FULLY_REFINED_PATHS) and the others, each set's gain by least squares
   through the origin of registration on height_err / tan(e) (reliability_fit.fit_registration),
   POSE_FLOOR_TEXEL from the views at or above 75 deg with the fitted height part (gain x
   height_err / tan e) taken out in quadrature (RMS); the parallax whose model leaves the least
@@ -68,7 +69,8 @@ FULL = rel.FULL_DESIGN
 # docs/experiments/grazing_geometry.md) for what its sessions have no data on, and from none for the
 # paths that model did not have (a fold whose sessions saw no sample take one predicts nothing for it)
 PRE_ISSUE_38 = {"HEIGHT_ERROR_FRACTION": 0.36, "SHALLOW_ERROR_FRACTION": 0.55,
-                "REGISTRATION_GAIN": 0.9, "REGISTRATION_GAIN_HIDDEN": 0.9, "HIDE_PARALLAX_TEXEL": 1.0,
+                "REGISTRATION_GAIN": 0.9, "REGISTRATION_GAIN_HIDDEN": 0.9, "REGISTRATION_GAIN_HIDDEN_REFINED": 0.9,
+                "HIDE_PARALLAX_TEXEL": 1.0,
                 "POSE_FLOOR_TEXEL": 0.05}  # (one gain for every view: the parallax then changes nothing)
 FOLD_BASE = dict(CURRENT, **{n: PRE_ISSUE_38.get(n) for n in FITTED})
 
@@ -88,7 +90,8 @@ def predict_reliable(relief, k: dict, design=FULL, normal_weight=1.0) -> float |
     as the gloss gate lets a shallow sample's normals in; 1, matte, is the plan's prediction);
     None where the fold has no constant for the sample's path."""
     h = rel.height_error_with(relief, design, k, normal_weight)
-    return None if h is None else rel.reliable_elevation_with(h, k, relief_rms_texel=relief)
+    path = rel.height_path(relief, design, k["RELIEF_KEPT_TEXEL"])
+    return None if h is None else rel.reliable_elevation_with(h, k, relief_rms_texel=relief, path=path)
 
 
 # -- fitting
@@ -115,7 +118,7 @@ def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
                 k[const] = float(np.mean(fs))
         else:
             k[const] = float(np.mean([s["height_err"] / s["relief"] for s in took]))
-    k.update(fit_registration(samples, k))
+    k.update(fit_registration(samples, k, paths=paths))
     return k
 
 
@@ -149,7 +152,8 @@ def band_registration(samples, k: dict | None = None, use_measured_height=False,
                 if r is not None and lo <= e < hi:
                     meas.append(r)
                     if k is not None:
-                        pred.append(None if h is None else float(rel.registration_with(e, h, k, s["relief"])))
+                        path = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"])
+                        pred.append(None if h is None else float(rel.registration_with(e, h, k, s["relief"], path)))
         rec = {"band_deg": [lo, min(hi, 90)], "n": len(meas),
                "measured": float(np.sqrt(np.mean(np.square(meas)))) if meas else None}
         if k is not None:  # none where a sample of the band has no prediction (a path the fold never saw)
@@ -178,7 +182,8 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
             shallow = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]) in rel.SHALLOW_PATHS
             pred_gated = predict_reliable(s["relief"], k, design, 0.0) if shallow else None
             pred_proc = predict_reliable(s["relief"], k, design, weight_of(s)) if shallow else pred
-            pred_h = rel.reliable_elevation_with(s["height_err"], k, relief_rms_texel=s["relief"])
+            pred_h = rel.reliable_elevation_with(s["height_err"], k, relief_rms_texel=s["relief"],
+                                                 path=rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]))
             pred_now = predict_reliable(s["relief"], now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
                          "path": rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]),

@@ -75,34 +75,49 @@ def fit_registration_gain(rx, ry) -> float:
     return float(rx @ ry / (rx @ rx))
 
 
-def fit_registration(samples: list, k: dict, grid=HIDE_PARALLAX_GRID) -> dict:
-    """REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN, HIDE_PARALLAX_TEXEL and POSE_FLOOR_TEXEL (the
-    docstring of benchmarks/geometry_holdout.py); {} (``k``'s stay) where the samples have no registration points."""
+def fit_registration(samples: list, k: dict, grid=HIDE_PARALLAX_GRID, paths: dict | None = None) -> dict:
+    """REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN, REGISTRATION_GAIN_HIDDEN_REFINED,
+    HIDE_PARALLAX_TEXEL and POSE_FLOOR_TEXEL (the docstring of benchmarks/geometry_holdout.py);
+    {} (``k``'s stay) where the samples have no registration points. ``paths``: {id(sample):
+    twin.planner.reliability.height_path} (None: every sample 'refined')."""
     rx, _ry = registration_points(samples)
     if not (rx.size and rx @ rx > 0):
         return {}
+
+    def path_of(s):
+        return "refined" if paths is None else paths.get(id(s))
+
     pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e < MAX_FIT_ELEVATION_DEG]
     top_pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e >= POSE_BAND_DEG]
+    names = {"seen": "REGISTRATION_GAIN", "hidden": "REGISTRATION_GAIN_HIDDEN",
+             "hidden refined": "REGISTRATION_GAIN_HIDDEN_REFINED"}
     best = None
     for par in grid:
         kk = dict(k, HIDE_PARALLAX_TEXEL=par)
-        split = {True: ([], []), False: ([], [])}  # hidden?: (height_err / tan e, registration)
+        split = {key: ([], []) for key in names}  # (height_err / tan e, registration)
         for s, e, r in pts:
-            xs, ys = split[e < rel.hide_elevation_deg(s["relief"], kk)]
-            xs.append(s["height_err"] / math.tan(math.radians(e)))
-            ys.append(r)
-        g_seen, g_hid = (fit_registration_gain(*split[h]) if split[h][0] and any(split[h][0]) else None
-                         for h in (False, True))
-        kk["REGISTRATION_GAIN"] = g_seen if g_seen is not None else g_hid
-        kk["REGISTRATION_GAIN_HIDDEN"] = g_hid if g_hid is not None else g_seen
-        top = [r * r - float(rel.registration_height_part(e, s["height_err"], s["relief"], kk)) ** 2
+            key = "seen" if e >= rel.hide_elevation_deg(s["relief"], kk) else (
+                "hidden refined" if path_of(s) in rel.FULLY_REFINED_PATHS else "hidden")
+            split[key][0].append(s["height_err"] / math.tan(math.radians(e)))
+            split[key][1].append(r)
+        g = {key: fit_registration_gain(*xy) if xy[0] and any(xy[0]) else None for key, xy in split.items()}
+        # a set without points borrows: hidden <-> hidden refined, then the seen gain
+        g["hidden"] = g["hidden"] if g["hidden"] is not None else g["hidden refined"]
+        g["hidden refined"] = g["hidden refined"] if g["hidden refined"] is not None else g["hidden"]
+        for key in ("hidden", "hidden refined"):
+            if g[key] is None:
+                g[key] = g["seen"]
+        if g["seen"] is None:
+            g["seen"] = g["hidden"]
+        kk.update({names[key]: float(v) for key, v in g.items()})
+        top = [r * r - float(rel.registration_height_part(e, s["height_err"], s["relief"], kk, path_of(s))) ** 2
                for s, e, r in top_pts]
         if top:
             kk["POSE_FLOOR_TEXEL"] = float(np.sqrt(max(0.0, np.mean(top))))
-        sse = sum((float(rel.registration_with(e, s["height_err"], kk, s["relief"])) - r) ** 2 for s, e, r in pts)
+        sse = sum((float(rel.registration_with(e, s["height_err"], kk, s["relief"], path_of(s))) - r) ** 2
+                  for s, e, r in pts)
         if best is None or sse < best[0]:
-            best = (sse, {n: kk[n] for n in ("REGISTRATION_GAIN", "REGISTRATION_GAIN_HIDDEN", "HIDE_PARALLAX_TEXEL",
-                                             "POSE_FLOOR_TEXEL")})
+            best = (sse, {n: kk[n] for n in (*names.values(), "HIDE_PARALLAX_TEXEL", "POSE_FLOOR_TEXEL")})
     return best[1]
 
 
@@ -132,7 +147,7 @@ def main(argv=None):
     hx, hy = np.asarray(hx), np.asarray(hy)
     print(f"height error / relief per sample: {', '.join(f'{v:.2f}' for v in hy / hx)}")
     print(f"one gain for every view (through the origin, {len(rx)} points): {fit_registration_gain(rx, ry):.3f}")
-    k = fit_registration(all_samples, constants())
+    k = fit_registration(all_samples, constants(), paths={id(s): rel.height_path(s["relief"]) for s in all_samples})
     print("the registration's constants: " + ", ".join(f"{n} {v:.3f}" for n, v in k.items()))
 
 

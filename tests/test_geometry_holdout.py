@@ -26,7 +26,8 @@ def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL
     samples, heights = [], []
     for name, r in RELIEF.items():
         h = height_scale * rel.height_error_with(r, design, k)
-        reg = rel.registration_with(ELEV, h, k, r) * (1 + noise * rng.standard_normal(len(ELEV)))
+        path = rel.height_path(r, design, k["RELIEF_KEPT_TEXEL"])
+        reg = rel.registration_with(ELEV, h, k, r, path) * (1 + noise * rng.standard_normal(len(ELEV)))
         samples.append({"name": name, "by_configuration": [{"view_elevation_deg": e, "registration_rms_texel": float(x)}
                                                           for e, x in zip(ELEV, reg)]})
         heights.append(h)
@@ -39,14 +40,17 @@ def session(name, ev):
 
 def test_known_relation_recovered():
     truth = dict(gh.CURRENT, HEIGHT_ERROR_FRACTION=0.42, SHALLOW_ERROR_FRACTION=0.8,
-                 REGISTRATION_GAIN=1.1, REGISTRATION_GAIN_HIDDEN=0.8, HIDE_PARALLAX_TEXEL=1.2, POSE_FLOOR_TEXEL=0.06)
+                 REGISTRATION_GAIN=1.1, REGISTRATION_GAIN_HIDDEN=0.8, REGISTRATION_GAIN_HIDDEN_REFINED=0.7,
+                 HIDE_PARALLAX_TEXEL=1.2, POSE_FLOOR_TEXEL=0.06)
     sessions = [session(f"s{i}", synthetic_eval(truth, seed=i)) for i in range(4)]
     k = gh.fit_constants(sessions)
     assert k["HEIGHT_ERROR_FRACTION"] == pytest.approx(0.42, abs=1e-9)
     assert k["SHALLOW_ERROR_FRACTION"] == pytest.approx(0.8, abs=1e-9)
     # through the origin on hypot(pose, g x): a little above g where x is small against the pose floor
     assert k["REGISTRATION_GAIN"] == pytest.approx(1.1, rel=0.03)
+    # the shallow samples' hidden views (6 deg) and the refined corduroy's (30 deg and below) apart
     assert k["REGISTRATION_GAIN_HIDDEN"] == pytest.approx(0.8, rel=0.03)
+    assert k["REGISTRATION_GAIN_HIDDEN_REFINED"] == pytest.approx(0.7, rel=0.03)
     # the views fix the parallax only to within their spacing: 1.1 and below would hide the leather's
     # 12 deg view, 1.4 and above leave the corduroy's 30 deg one seen (1.3 differs from the truth's
     # 1.2 only on the shantung's 6 deg view, where the envelope's floor makes the two agree to 3 %)

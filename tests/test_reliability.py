@@ -27,7 +27,10 @@ def test_prediction_is_where_the_model_meets_the_bound():
             assert e == 0.0 and float(predicted_registration_texel(1.0, h, relief)) < REGISTRATION_BOUND_TEXEL
             continue
         # the model's registration at that elevation is the bound itself (the definition)
-        assert float(predicted_registration_texel(e, h, relief)) == pytest.approx(REGISTRATION_BOUND_TEXEL, rel=1e-9)
+        from twin.planner.reliability import height_path
+
+        assert float(predicted_registration_texel(e, h, relief, height_path(relief))) == pytest.approx(
+            REGISTRATION_BOUND_TEXEL, rel=1e-9)
     # deeper relief: registered only at higher elevations; the zenith keeps the pose floor
     es = [predicted_reliable_min_elevation_deg(r) for r in (0.2, 0.75, 2.0, 20.0)]
     assert es == sorted(es) and es[-1] < 90
@@ -67,6 +70,12 @@ def test_hidden_views_lower_the_gain_and_the_crossing_is_the_first_failing_eleva
             assert e == pytest.approx(first, abs=0.02), (kk["REGISTRATION_GAIN_HIDDEN"], h)
     assert rel.reliable_elevation_with(0.34, dict(k, REGISTRATION_GAIN_HIDDEN=1.2),
                                        relief_rms_texel=relief) == pytest.approx(e_hide)
+    # a relief both refinements worked on takes the refined hidden gain, any other path the plain one
+    k2 = dict(k, REGISTRATION_GAIN_HIDDEN_REFINED=0.6)
+    assert rel.hidden_gain(k2, "refined") == 0.6 and rel.hidden_gain(k2, "multi-view") == 0.6
+    assert rel.hidden_gain(k2, "stereo") == 0.8 and rel.hidden_gain(k2) == 0.8
+    assert (rel.reliable_elevation_with(0.3, k2, relief_rms_texel=relief, path="refined")
+            < rel.reliable_elevation_with(0.3, k2, relief_rms_texel=relief, path="stereo"))
 
 
 def test_a_shallow_sample_is_refined_as_far_as_its_gloss_gate_lets_it():

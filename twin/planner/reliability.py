@@ -21,7 +21,8 @@ on a glossy one), so the lowest elevation at which a sample still registers to
     registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (g(e) x)^2)
     g(e) x = REGISTRATION_GAIN x (x = height_err / tan e) down to the elevation where the
              sample's relief starts hiding part of it (parallax relief_rms / tan e =
-             HIDE_PARALLAX_TEXEL), REGISTRATION_GAIN_HIDDEN x below it, never less than at that
+             HIDE_PARALLAX_TEXEL), REGISTRATION_GAIN_HIDDEN x below it (_REFINED where both
+             refinements worked on the relief: ``hidden_gain``), never less than at that
              elevation: the texels a view does not see are not registered by it, and they are the
              deepest ones, where the height error concentrates (on the refined corduroy, half of
              it in the lowest fifth)
@@ -83,7 +84,12 @@ HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: th
 # visible fraction, averaged over azimuth: the corduroy 0.97 at 36 deg, parallax 1.0; the leather
 # 0.97 at 18 deg, 0.7). The three are fitted together, on views below 60 deg (the parallax by a grid
 # search, folds 1.0-1.3); before, one gain for every view (0.90) ran low on the views that see everything.
-REGISTRATION_GAIN_HIDDEN = 0.86   # views below the hiding elevation (fit 0.864)
+REGISTRATION_GAIN_HIDDEN = 0.90   # views below the hiding elevation (fit 0.897 on 9 sessions)
+# ... and where both refinements worked on a kept relief (the corduroy at 1/4: 0.75-0.82 on four
+# sessions, against 0.89-0.93 on the five without the multi-view refinement or any): they recover what
+# the views see, and the error left is where none does. 'multi-view' alone (no session) is taken as such.
+REGISTRATION_GAIN_HIDDEN_REFINED = 0.79
+FULLY_REFINED_PATHS = ("refined", "multi-view")
 HIDE_PARALLAX_TEXEL = 1.0        # (fit 1.0)
 
 # each path's constant (None: the plane, whose error is the relief itself)
@@ -93,7 +99,8 @@ PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ER
                  "shallow, low resolution": "LOWRES_SHALLOW_ERROR_FRACTION", "plane": None}
 CONSTANT_NAMES = ("RELIEF_KEPT_TEXEL", "HEIGHT_ERROR_FRACTION", "MULTIVIEW_ERROR_FRACTION", "LOWRES_ERROR_FRACTION",
                   "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "LOWRES_SHALLOW_ERROR_FRACTION",
-                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_HIDDEN", "HIDE_PARALLAX_TEXEL",
+                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_HIDDEN",
+                  "REGISTRATION_GAIN_HIDDEN_REFINED", "HIDE_PARALLAX_TEXEL",
                   "POSE_FLOOR_TEXEL")
 
 
@@ -164,7 +171,15 @@ def hide_elevation_deg(relief_rms_texel: float, k: dict) -> float:
     return math.degrees(math.atan2(max(0.0, float(relief_rms_texel)), k["HIDE_PARALLAX_TEXEL"]))
 
 
-def registration_height_part(elevation_deg, height_err_texel, relief_rms_texel: float, k: dict) -> np.ndarray:
+def hidden_gain(k: dict, path: str | None = None) -> float:
+    """The gain below the hiding elevation: REGISTRATION_GAIN_HIDDEN_REFINED for a relief both
+    refinements worked on (``FULLY_REFINED_PATHS``: what the views see is recovered, the error stays
+    where they do not), REGISTRATION_GAIN_HIDDEN otherwise."""
+    return k["REGISTRATION_GAIN_HIDDEN_REFINED"] if path in FULLY_REFINED_PATHS else k["REGISTRATION_GAIN_HIDDEN"]
+
+
+def registration_height_part(elevation_deg, height_err_texel, relief_rms_texel: float, k: dict,
+                             path: str | None = None) -> np.ndarray:
     """The height error's part of the registration (texel) at each elevation, x = height_err /
     tan(e): REGISTRATION_GAIN x down to ``hide_elevation_deg``, REGISTRATION_GAIN_HIDDEN x below
     it, never less than at the hiding elevation (the step's envelope: a view lower than another
@@ -174,7 +189,7 @@ def registration_height_part(elevation_deg, height_err_texel, relief_rms_texel: 
         x = height_err_texel / np.tan(e)
     x_hide = _x_hide(height_err_texel, relief_rms_texel, k)
     seen = k["REGISTRATION_GAIN"] * np.minimum(x, x_hide)
-    return np.where(x > x_hide, np.maximum(k["REGISTRATION_GAIN_HIDDEN"] * x, seen), seen)
+    return np.where(x > x_hide, np.maximum(hidden_gain(k, path) * x, seen), seen)
 
 
 def _x_hide(height_err_texel: float, relief_rms_texel: float, k: dict) -> float:
@@ -184,14 +199,16 @@ def _x_hide(height_err_texel: float, relief_rms_texel: float, k: dict) -> float:
     return height_err_texel * k["HIDE_PARALLAX_TEXEL"] / relief_rms_texel
 
 
-def registration_with(elevation_deg, height_err_texel, k: dict, relief_rms_texel: float = 0.0) -> np.ndarray:
-    """The registration RMS (texel) at each elevation of a sample with this height error and relief."""
+def registration_with(elevation_deg, height_err_texel, k: dict, relief_rms_texel: float = 0.0,
+                      path: str | None = None) -> np.ndarray:
+    """The registration RMS (texel) at each elevation of a sample with this height error and relief
+    (``path``: its height path, ``height_path``; it decides the hidden gain)."""
     return np.hypot(k["POSE_FLOOR_TEXEL"], registration_height_part(elevation_deg, height_err_texel,
-                                                                    relief_rms_texel, k))
+                                                                    relief_rms_texel, k, path))
 
 
 def reliable_elevation_with(height_err_texel: float, k: dict, bound=REGISTRATION_BOUND_TEXEL,
-                            relief_rms_texel: float = 0.0) -> float:
+                            relief_rms_texel: float = 0.0, path: str | None = None) -> float:
     """The elevation (deg) where ``registration_with`` reaches ``bound`` (it grows monotonically
     as the view descends); 90 when even the zenith does not meet it."""
     room = bound ** 2 - k["POSE_FLOOR_TEXEL"] ** 2
@@ -199,7 +216,7 @@ def reliable_elevation_with(height_err_texel: float, k: dict, bound=REGISTRATION
         return 90.0
     room = math.sqrt(room)
     x_hide = _x_hide(height_err_texel, relief_rms_texel, k)
-    g, g_hid = k["REGISTRATION_GAIN"], k["REGISTRATION_GAIN_HIDDEN"]
+    g, g_hid = k["REGISTRATION_GAIN"], hidden_gain(k, path)
     if g * x_hide >= room:                 # it crosses where the view sees the whole sample
         x = room / g
     elif g_hid * x_hide >= room:           # a higher hidden gain: it jumps over the bound at the step
@@ -215,8 +232,9 @@ def predicted_height_error_texel(relief_rms_texel: float, design: Design = FULL_
     return height_error_with(relief_rms_texel, design, constants())
 
 
-def predicted_registration_texel(elevation_deg, height_err_texel, relief_rms_texel: float = 0.0) -> np.ndarray:
-    return registration_with(elevation_deg, height_err_texel, constants(), relief_rms_texel)
+def predicted_registration_texel(elevation_deg, height_err_texel, relief_rms_texel: float = 0.0,
+                                 path: str | None = None) -> np.ndarray:
+    return registration_with(elevation_deg, height_err_texel, constants(), relief_rms_texel, path)
 
 
 def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRATION_BOUND_TEXEL,
@@ -224,7 +242,7 @@ def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRA
     """The elevation (deg) where ``predicted_registration_texel`` reaches ``bound``; 90 when even
     the zenith does not meet it."""
     return reliable_elevation_with(predicted_height_error_texel(relief_rms_texel, design), constants(), bound,
-                                   relief_rms_texel)
+                                   relief_rms_texel, height_path(relief_rms_texel, design))
 
 
 def parse_relief_mm(spec: str) -> dict:
@@ -270,10 +288,10 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
     for slot in sorted(reliefs):
         r_tex = reliefs[slot] / texel_spacing_m
         h = predicted_height_error_texel(r_tex, design)
-        e_min = reliable_elevation_with(h, constants(), relief_rms_texel=r_tex)
+        path = height_path(r_tex, design)
+        e_min = reliable_elevation_with(h, constants(), relief_rms_texel=r_tex, path=path)
         below = int(np.sum(el < e_min))
         name = (names or {}).get(slot, f"slot {slot}")
-        path = height_path(r_tex, design)
         rec = {"slot": slot, "name": name, "relief_rms_mm": reliefs[slot] * 1e3, "relief_rms_texel": r_tex,
                "predicted_height_error_texel": h, "height_path": path,
                "predicted_reliable_min_elevation_deg": e_min, "configurations_below": below,
@@ -281,8 +299,8 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
                # the other end for a shallow sample: its gloss gates the shading out, its heights stay the plane
                "predicted_reliable_min_elevation_deg_gated": None}
         if path in SHALLOW_PATHS:
-            rec["predicted_reliable_min_elevation_deg_gated"] = reliable_elevation_with(r_tex, constants(),
-                                                                                     relief_rms_texel=r_tex)
+            rec["predicted_reliable_min_elevation_deg_gated"] = reliable_elevation_with(
+                r_tex, constants(), relief_rms_texel=r_tex, path="plane")
         if below:
             rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) view below "
                               f"{e_min:.0f} deg, where registration is predicted over {REGISTRATION_BOUND_TEXEL} texel "
