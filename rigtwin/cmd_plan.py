@@ -119,8 +119,9 @@ def run(args) -> int:
                                           for k, n, shots, t in calibration_groups(cal))
               + f" (total {tl.calibration_s / 60:.1f} min)")
     for r in reliability or []:
-        gated = r.get("predicted_reliable_min_elevation_deg_gated")
-        print(f"reliable down to {r['predicted_reliable_min_elevation_deg']:.0f} deg (predicted"
+        gated, spread = r.get("predicted_reliable_min_elevation_deg_gated"), r.get("prediction_spread_deg")
+        print(f"reliable down to {r['predicted_reliable_min_elevation_deg']:.0f}"
+              + (f" +- {spread:.0f}" if spread is not None else "") + " deg (predicted"
               + (f"; {gated:.0f} deg if its gloss gates the shading out" if gated is not None else "")
               + f"): {r['name']}, relief {r['relief_rms_mm']:.3f} mm RMS", file=sys.stderr)
         for w in (r["warning"], r["height_warning"]):

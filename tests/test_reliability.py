@@ -95,12 +95,16 @@ def test_a_shallow_sample_is_refined_as_far_as_its_gloss_gate_lets_it():
     assert rel.height_error_with(0.75, rel.FULL_DESIGN, k, 0.0) == rel.height_error_with(0.75, rel.FULL_DESIGN, k)
     with pytest.raises(RigTwinError, match="normal weight"):
         rel.height_error_with(0.2, rel.FULL_DESIGN, k, 1.5)
-    views = [[math.cos(math.radians(e)), 0.0, math.sin(math.radians(e))] for e in (80, 40, 10)]
+    views = [[math.cos(math.radians(e)), 0.0, math.sin(math.radians(e))] for e in (80, 40, 15)]
     shallow, deep = reliability_report(views, {0: 0.2 * 1.953125e-4, 1: 0.75 * 1.953125e-4}, 1.953125e-4)
     assert shallow["predicted_reliable_min_elevation_deg_gated"] == pytest.approx(
         rel.reliable_elevation_with(0.2, k, relief_rms_texel=0.2))
     assert shallow["predicted_reliable_min_elevation_deg_gated"] > shallow["predicted_reliable_min_elevation_deg"]
-    assert deep["predicted_reliable_min_elevation_deg_gated"] is None
+    assert deep["predicted_reliable_min_elevation_deg_gated"] is None and deep["configurations_below_gated"] is None
+    # the warning counts the views below either end (the 15 deg view is below the gated end only: 10 and 22 deg)
+    assert shallow["configurations_below"] == 0 and shallow["configurations_below_gated"] == 1
+    assert "1 below" in shallow["warning"] and "if its gloss gates the shading out" in shallow["warning"]
+    assert shallow["prediction_spread_deg"] == rel.PREDICTION_SPREAD_DEG["shallow refined"]
 
 
 def test_relief_spec_errors_name_the_item():

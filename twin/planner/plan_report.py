@@ -285,7 +285,9 @@ def reliability_html(rel) -> str:
             "reliable down to (deg)", "configurations below")
     rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", escape(r.get("height_path", "refined")),
                f"{r['predicted_height_error_texel']:.2f}",
-               f"{r['predicted_reliable_min_elevation_deg']:.0f}" + (
+               f"{r['predicted_reliable_min_elevation_deg']:.0f}"
+               + (f" &plusmn; {r['prediction_spread_deg']:.0f}" if r.get("prediction_spread_deg") is not None else "")
+               + (
                    f" ({r['predicted_reliable_min_elevation_deg_gated']:.0f} if gated)"
                    if r.get("predicted_reliable_min_elevation_deg_gated") is not None else ""),
                f"{r['configurations_below']} ({r['fraction_below']:.0%})") for r in rel)
@@ -294,7 +296,9 @@ def reliability_html(rel) -> str:
             "with this design (twin.planner.reliability; heights: 'refined' or 'shallow refined' where a "
             "refinement runs, 'stereo' or 'plane' where none can). A shallow sample is refined only if its "
             "normals pass the gloss gate, which its gloss decides: 'if gated' is its reliable elevation "
-            "when they do not (its heights stay the plane).</p>"
+            "when they do not (its heights stay the plane). &plusmn;: the 90th percentile of how far such "
+            "predictions lay from the measured elevation on held-out twin sessions of other designs "
+            "(docs/experiments/geometry_holdout.md).</p>"
             + table(rows, head=head))
 
 

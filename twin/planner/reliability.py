@@ -92,6 +92,11 @@ REGISTRATION_GAIN_HIDDEN_REFINED = 0.79
 FULLY_REFINED_PATHS = ("refined", "multi-view")
 HIDE_PARALLAX_TEXEL = 1.0        # (fit 1.0)
 
+# How far the reliable elevation predicted for a sample on each path lay from the measured one on the
+# held-out sessions (benchmarks/geometry_holdout.py, "Held-out gap per height path", given the gloss
+# gate's outcome): the 90th percentile, deg. Where no held-out sample took a path, None.
+PREDICTION_SPREAD_DEG = {"refined": 5.3, "multi-view": None, "photometric, low resolution": 4.8, "stereo": 0.4,
+                         "shallow refined": 2.9, "shallow, low resolution": 3.8, "plane": 0.6}
 # each path's constant (None: the plane, whose error is the relief itself)
 PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
                  "photometric, low resolution": "LOWRES_ERROR_FRACTION", "stereo": "STEREO_ERROR_FRACTION",
@@ -297,14 +302,20 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
                "predicted_reliable_min_elevation_deg": e_min, "configurations_below": below,
                "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None,
                # the other end for a shallow sample: its gloss gates the shading out, its heights stay the plane
-               "predicted_reliable_min_elevation_deg_gated": None}
+               "predicted_reliable_min_elevation_deg_gated": None,
+               "prediction_spread_deg": PREDICTION_SPREAD_DEG.get(path)}
         if path in SHALLOW_PATHS:
             rec["predicted_reliable_min_elevation_deg_gated"] = reliable_elevation_with(
                 r_tex, constants(), relief_rms_texel=r_tex, path="plane")
-        if below:
+        e_gated = rec["predicted_reliable_min_elevation_deg_gated"]
+        below_gated = int(np.sum(el < e_gated)) if e_gated is not None else below
+        rec["configurations_below_gated"] = below_gated if e_gated is not None else None
+        if below or below_gated:
             rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) view below "
                               f"{e_min:.0f} deg, where registration is predicted over {REGISTRATION_BOUND_TEXEL} texel "
-                              f"(relief {rec['relief_rms_mm']:.3f} mm RMS)")
+                              + (f"({below_gated} below {e_gated:.0f} deg if its gloss gates the shading out) "
+                                 if e_gated is not None else "")
+                              + f"(relief {rec['relief_rms_mm']:.3f} mm RMS)")
         if h > HEIGHT_BOUND_TEXEL:
             why = "; ".join(design.why_not) or "the refined error of this relief"
             rec["height_warning"] = (f"{name}: height error predicted {h:.2f} texel RMS, over {HEIGHT_BOUND_TEXEL} "
