@@ -418,6 +418,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="out/geometry_holdout")
     ap.add_argument("--sessions", default="", help="comma-separated session names (default: every evaluated one)")
+    ap.add_argument("--fresh", default="", help="comma-separated session names no model choice was made on: "
+                    "their held-out figures are also printed apart")
     a = ap.parse_args(argv)
     out = Path(a.out)
     if not out.is_absolute():
@@ -441,6 +443,19 @@ def main(argv=None):
             print(f"reliable elevation off by > {ELEVATION_TOLERANCE_DEG:g} deg{what}, fitted on {label}: "
                   f"{len(c_[key])} of {c_['n_session_samples']}: "
                   + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in c_[key]))
+    fresh = [x for x in a.fresh.split(",") if x]
+    if fresh:
+        unknown = set(fresh) - {s["name"] for s in sessions}
+        if unknown:
+            raise SystemExit(f"--fresh: no evaluated session {sorted(unknown)}")
+        ff = [fo for fo in folds if fo["held_out"] in fresh]
+        c_ = checks(ff)
+        gaps = [r["gap_as_processed_deg"] for fo in ff for r in fo["samples"] if r["gap_as_processed_deg"] is not None]
+        print(f"sessions no model choice saw ({', '.join(fresh)}): height RMS >= {HEIGHT_BOUND_TEXEL} "
+              f"{len(c_['height_failures'])} of {c_['n_session_samples']}; reliable elevation off by > "
+              f"{ELEVATION_TOLERANCE_DEG:g} deg {len(c_['elevation_failures'])} (given the gloss gate's outcome "
+              f"{len(c_['elevation_failures_as_processed'])}); gap given the outcome: RMS "
+              f"{float(np.sqrt(np.mean(np.square(gaps)))):.2f}, max {max(gaps):.1f} deg")
     for sc_ in sorted({scale_of(s) for s in sessions}):
         k_ = fit_constants([s for s in sessions if scale_of(s) == sc_])
         print(f"constants fitted on the {sc_} sessions: " + ", ".join(f"{c} {_f(k_[c], '.3f')}" for c in FITTED))

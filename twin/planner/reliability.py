@@ -29,10 +29,10 @@ on a glossy one), so the lowest elevation at which a sample still registers to
     reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
 
 The constants are measured against ``rigtwin evaluate``'s height RMS and
-``reliable_min_elevation_deg`` on six sessions of the default scene of different designs
+``reliable_min_elevation_deg`` on fourteen sessions of the default scene of different designs
 (docs/experiments/geometry_holdout.md, benchmarks/geometry_holdout.py); that file reports each
 session's figures as predicted by constants fitted without it (leave-one-session-out), with the
-designs whose predictions miss by more than 5 deg.
+samples whose predictions miss by more than 5 deg.
 The relief is a number the user gives per holder slot (RMS height about the sample's mean, mm),
 or the twin's truth when planning with a scene. Units: degrees and millimetres at the edges only.
 """
@@ -47,32 +47,33 @@ from twin.errors import RigTwinError
 from twin.planner.physical import extract_slices
 
 REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
-# Each height path's fraction of the relief, and the registration's gain and floor, fitted on the six
-# held-out geometry sessions of the default scene (docs/experiments/geometry_holdout.md: fibonacci,
-# grid and thesis-subset designs of 20 to 44 configurations, at 1/4 and 1/8, processed blind with the
-# defaults; benchmarks/geometry_holdout.py, "constants fitted on all 6 sessions"). Every figure the
-# file reports for a session is predicted by a fold fitted without it (leave-one-session-out).
-# Earlier, on two 1/4 sessions (docs/experiments/grazing_geometry.md): 0.36, 0.55, 0.12, 0.9, 0.05.
+# Each height path's fraction of the relief, and the registration's gains and floor, fitted on the
+# fourteen held-out geometry sessions of the default scene (docs/experiments/geometry_holdout.md:
+# fibonacci, grid and thesis-subset designs of 20 to 44 configurations, at 1/4 and 1/8, processed
+# blind with the defaults; benchmarks/geometry_holdout.py, "constants fitted on all 14 sessions";
+# the range of the 14 leave-one-out folds in brackets). Every figure the file reports for a session
+# is predicted by a fold fitted without it. Earlier, on two 1/4 sessions
+# (docs/experiments/grazing_geometry.md): 0.36, 0.55 with a floor of 0.12, one gain 0.9, 0.05.
 #   - 'refined' (kept by the stereo, both refinements: 1/4): the corduroy, 0.75 texel of relief,
-#     0.266 and 0.289 texel of error (0.36, 0.39 of it);
+#     0.266-0.289 texel of error on six sessions;
 #   - 'shallow refined' (the stereo's plane, refined by the shading: 1/4, 5 or more configurations
 #     passing) and 'shallow, low resolution': f from the samples the gate let through (normal weight
-#     w >= 0.5: f = 1 - (1 - height_err / relief) / w); the glossy shantung is gated out (w 0-0.04) on
-#     most designs and keeps its plane, 0.13 texel;
+#     w >= 0.5: f = 1 - (1 - height_err / relief) / w); the glossy shantung is gated out (w <= 0.32)
+#     on 10 of the 11 designs that could refine it and keeps its plane, 0.13 texel;
 #   - 'photometric, low resolution' and 'shallow, low resolution' (1/8: the stereo's images have
-#     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel);
+#     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel): the
+#     corduroy 0.350-0.460 texel on six sessions (0.47-0.62 of its relief: no design covariate
+#     tried, passing count or the lights' spread, predicts it better than the mean);
 #   - 'stereo' (kept, neither refinement: fibonacci 6x6 and grid 3x3 at 1/8): 0.673, 0.671 texel;
 #   - 'plane' (shallow, no photometric refinement): the relief itself, not fitted.
-# The registration gain through the origin on views below 60 deg, the floor from views at 75 deg and
-# above with the height part taken out.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
-HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372; folds 0.356-0.387)
-SHALLOW_ERROR_FRACTION = 0.49    # of a relief the stereo drops, refined, normals let in by the gloss gate (fit 0.485)
-REGISTRATION_GAIN = 1.01         # views that see the whole sample (fit 1.013)
-POSE_FLOOR_TEXEL = 0.027         # (fit 0.027)
-STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900)
-LOWRES_ERROR_FRACTION = 0.57     # kept, photometric under a pixel per texel (fit 0.569: thesis 30 0.62, fibonacci 10x6 0.52)
-LOWRES_SHALLOW_ERROR_FRACTION = 0.77  # shallow, photometric under a pixel per texel (fit 0.774)
+HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372 [0.369, 0.375])
+SHALLOW_ERROR_FRACTION = 0.50    # of a relief the stereo drops, refined, normals let in (fit 0.505 [0.491, 0.514])
+REGISTRATION_GAIN = 1.02         # views that see the whole sample (fit 1.018 [1.014, 1.020])
+POSE_FLOOR_TEXEL = 0.024         # (fit 0.024 [0.018, 0.027])
+STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900 [0.899, 0.901])
+LOWRES_ERROR_FRACTION = 0.53     # kept, photometric under a pixel per texel (fit 0.530 [0.513, 0.543])
+LOWRES_SHALLOW_ERROR_FRACTION = 0.72  # shallow, photometric under a pixel per texel (fit 0.724 [0.687, 0.737])
 # kept, the multi-view refinement alone (no design of the set): its 1.31 px per texel measurement on
 # the corduroy before the photometric refinement existed (pipeline.mvs_refine: 0.469 of 0.747 texel)
 MULTIVIEW_ERROR_FRACTION = 0.63
@@ -82,21 +83,26 @@ HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: th
 # lowest 20 % of texels 47-54 % of the squared error), so the gain there is lower. A view hides part
 # of a sample when its parallax, relief_rms / tan(e), exceeds HIDE_PARALLAX_TEXEL (the truth's
 # visible fraction, averaged over azimuth: the corduroy 0.97 at 36 deg, parallax 1.0; the leather
-# 0.97 at 18 deg, 0.7). The three are fitted together, on views below 60 deg (the parallax by a grid
-# search, folds 1.0-1.3); before, one gain for every view (0.90) ran low on the views that see everything.
-REGISTRATION_GAIN_HIDDEN = 0.90   # views below the hiding elevation (fit 0.897 on 9 sessions)
-# ... and where both refinements worked on a kept relief (the corduroy at 1/4: 0.75-0.82 on four
-# sessions, against 0.89-0.93 on the five without the multi-view refinement or any): they recover what
+# 0.97 at 18 deg, 0.7). They are fitted together, on views below 60 deg (the parallax by a grid
+# search); before, one gain for every view (0.90) ran low on the views that see everything. Fed each
+# session's measured height error, the held-out gap's RMS over the 56 samples 1.81 -> 1.33 deg (on the
+# five sessions no model choice saw, 1.86 -> 1.04). The hiding is gradual, the step is not: at 1/8 the
+# corduroy crosses half a texel at 33-41 deg, just above the step (36.7 deg), where the seen gain
+# predicts it 2 deg too high on average; and it depends on the view's azimuth to the corduroy's ridges
+# (views across them: gain 0.75 refined, 0.88 otherwise; along them 0.81, 0.97), which no relief RMS carries.
+REGISTRATION_GAIN_HIDDEN = 0.89   # views below the hiding elevation (fit 0.891 [0.887, 0.903])
+# ... and where both refinements worked on a kept relief (the corduroy at 1/4: 0.75-0.82 on six
+# sessions, against 0.89-0.93 on the eight without the multi-view refinement or any): they recover what
 # the views see, and the error left is where none does. 'multi-view' alone (no session) is taken as such.
-REGISTRATION_GAIN_HIDDEN_REFINED = 0.79
+REGISTRATION_GAIN_HIDDEN_REFINED = 0.78  # (fit 0.783 [0.771, 0.790])
 FULLY_REFINED_PATHS = ("refined", "multi-view")
-HIDE_PARALLAX_TEXEL = 1.0        # (fit 1.0)
+HIDE_PARALLAX_TEXEL = 1.0        # (fit 1.0, every fold)
 
 # How far the reliable elevation predicted for a sample on each path lay from the measured one on the
 # held-out sessions (benchmarks/geometry_holdout.py, "Held-out gap per height path", given the gloss
 # gate's outcome): the 90th percentile, deg. Where no held-out sample took a path, None.
-PREDICTION_SPREAD_DEG = {"refined": 5.3, "multi-view": None, "photometric, low resolution": 4.8, "stereo": 0.4,
-                         "shallow refined": 2.9, "shallow, low resolution": 3.8, "plane": 0.6}
+PREDICTION_SPREAD_DEG = {"refined": 4.7, "multi-view": None, "photometric, low resolution": 6.2, "stereo": 0.5,
+                         "shallow refined": 1.9, "shallow, low resolution": 2.7, "plane": 0.6}
 # each path's constant (None: the plane, whose error is the relief itself)
 PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
                  "photometric, low resolution": "LOWRES_ERROR_FRACTION", "stereo": "STEREO_ERROR_FRACTION",
