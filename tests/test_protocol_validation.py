@@ -160,6 +160,14 @@ def test_views_below_a_samples_reliable_elevation_warn_naming_the_sample():
     c = _check(v, "reliable_elevation.corduroy")
     assert c["status"] == "warn" and c["kind"] == "protocol" and "corduroy" in c["label"] and "26 deg" in c["bound"]
     assert _check(v, "reliable_elevation.cotton")["status"] == "pass"
+    # a shallow sample whose views are all above its matte end but some below its gated end (the plane's
+    # heights if its gloss gates the shading out) warns too, naming that end
+    rel[1].update(predicted_reliable_min_elevation_deg_gated=20.0, configurations_below_gated=4)
+    c = _check(verdict(_summary(**{"stages.plan.figures.reliability": rel}), load_rig()), "reliable_elevation.cotton")
+    assert c["status"] == "warn" and "(20 if gated)" in c["bound"] and "4 configurations view below 20 deg" in c["note"]
+    rel[1].update(configurations_below_gated=0)
+    assert _check(verdict(_summary(**{"stages.plan.figures.reliability": rel}), load_rig()),
+                  "reliable_elevation.cotton")["status"] == "pass"
 
 
 def test_a_figure_the_preset_cannot_show_is_limited_not_a_warning():

@@ -176,12 +176,22 @@ def reliability_checks(plan: dict) -> list:
     out = []
     for r in plan.get("reliability") or []:
         below = r.get("configurations_below") or 0
+        # a shallow sample's other end: its gloss gates the shading out and its heights stay the plane
+        e_gated, below_gated = r.get("predicted_reliable_min_elevation_deg_gated"), r.get("configurations_below_gated")
+        gated = e_gated is not None and bool(below_gated)
+        if below:
+            note = (f"{r['fraction_below']:.0%} of the configurations view lower, where its registration is "
+                    f"predicted over half a texel (relief {r['relief_rms_mm']:.3f} mm RMS): drop or accept them")
+        elif gated:
+            note = (f"{below_gated} configurations view below {e_gated:.0f} deg, where its registration is predicted "
+                    f"over half a texel if its gloss gates the shading out (its heights then stay the plane): "
+                    f"drop or accept them")
+        else:
+            note = "every view above it"
         out.append(check(f"reliable_elevation.{r['name']}", f"{r['name']}: views below its reliable elevation",
-                         below, "warn" if below else "pass",
-                         f"none below {r['predicted_reliable_min_elevation_deg']:.0f} deg", "configurations",
-                         (f"{r['fraction_below']:.0%} of the configurations view lower, where its registration is "
-                          f"predicted over half a texel (relief {r['relief_rms_mm']:.3f} mm RMS): drop or accept them"
-                          ) if below else "every view above it"))
+                         max(below, below_gated or 0), "warn" if below or gated else "pass",
+                         f"none below {r['predicted_reliable_min_elevation_deg']:.0f} deg"
+                         + (f" ({e_gated:.0f} if gated)" if e_gated is not None else ""), "configurations", note))
         if "height_warning" in r:  # plans from before the design-aware model have no height check
             h = r["predicted_height_error_texel"]
             out.append(check(f"height_design.{r['name']}", f"{r['name']}: height error the design allows", h,
