@@ -179,21 +179,21 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
         rows = []
         for s in held["samples"]:
             pred = predict_reliable(s["relief"], k, design)
-            shallow = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]) in rel.SHALLOW_PATHS
+            path = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"])
+            shallow = path in rel.SHALLOW_PATHS
             pred_gated = predict_reliable(s["relief"], k, design, 0.0) if shallow else None
             pred_proc = predict_reliable(s["relief"], k, design, weight_of(s)) if shallow else pred
-            pred_h = rel.reliable_elevation_with(s["height_err"], k, relief_rms_texel=s["relief"],
-                                                 path=rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]))
+            pred_h = rel.reliable_elevation_with(s["height_err"], k, relief_rms_texel=s["relief"], path=path)
             pred_now = predict_reliable(s["relief"], now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
-                         "path": rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"]),
+                         "path": path,
                          "height_err_predicted": rel.height_error_with(s["relief"], design, k),
                          "height_ok": s["height_err"] < HEIGHT_BOUND_TEXEL,
                          "reliable_measured": s["reliable_measured"], "reliable_status": s["reliable_status"],
                          "view_min": s["view_min"], "view_max": s["view_max"],
                          "reliable_predicted": pred, "gap_deg": reliable_gap(pred, s),
                          "normal_weight": s.get("normal_weight"),
-                         "reliable_predicted_gated": pred_gated, "gap_gated_deg": reliable_gap(pred_gated, s),
+                         "reliable_predicted_gated": pred_gated,
                          "reliable_predicted_as_processed": pred_proc,
                          "gap_as_processed_deg": reliable_gap(pred_proc, s),
                          "reliable_predicted_measured_height": pred_h, "gap_measured_height_deg": reliable_gap(pred_h, s),

@@ -80,14 +80,12 @@ def fit_registration(samples: list, k: dict, grid=HIDE_PARALLAX_GRID, paths: dic
     HIDE_PARALLAX_TEXEL and POSE_FLOOR_TEXEL (the docstring of benchmarks/geometry_holdout.py);
     {} (``k``'s stay) where the samples have no registration points. ``paths``: {id(sample):
     twin.planner.reliability.height_path} (None: every sample 'refined')."""
-    rx, _ry = registration_points(samples)
-    if not (rx.size and rx @ rx > 0):
-        return {}
-
     def path_of(s):
         return "refined" if paths is None else paths.get(id(s))
 
     pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e < MAX_FIT_ELEVATION_DEG]
+    if not any(s["height_err"] > 0 for s, _e, _r in pts):
+        return {}
     top_pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e >= POSE_BAND_DEG]
     names = {"seen": "REGISTRATION_GAIN", "hidden": "REGISTRATION_GAIN_HIDDEN",
              "hidden refined": "REGISTRATION_GAIN_HIDDEN_REFINED"}
