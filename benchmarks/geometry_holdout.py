@@ -14,17 +14,17 @@ them:
 - SHALLOW_ERROR_FRACTION and LOWRES_SHALLOW_ERROR_FRACTION (a shallow sample refined as far as
   the gloss gate lets its normals in, h = relief (1 - w (1 - f)), w the normal weight the process
   stage recorded): the mean of 1 - (1 - h / relief) / w over the samples with w >= 0.5;
-- REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN(_REFINED) and HIDE_PARALLAX_TEXEL together: for each
-  parallax of a grid, the views below 60 deg split into those where the sample's relief / tan(e)
-  exceeds it (part of the sample hidden: _REFINED where both refinements worked on the relief,
-  twin.planner.reliability.FULLY_REFINED_PATHS) and the others, each set's gain by least squares
-  through the origin of registration on height_err / tan(e) (reliability_fit.fit_registration),
-  POSE_FLOOR_TEXEL from the views at or above 75 deg with the fitted height part (gain x
-  height_err / tan e) taken out in quadrature (RMS); the parallax whose model leaves the least
-  squared registration residual on those views is kept.
+- REGISTRATION_GAIN and REGISTRATION_GAIN_REFINED (where both refinements worked on the relief,
+  twin.planner.reliability.FULLY_REFINED_PATHS): the views below 60 deg, each set's gain by least
+  squares through the origin of registration on F height_err / tan(e), F the view's share of the
+  error in the texels it sees (twin.planner.reliability.ReliefShape on the scene's height map and
+  the plan's view direction: what `rigtwin plan --scene` computes), POSE_FLOOR_TEXEL from the views
+  at or above 75 deg with the fitted height part taken out in quadrature (RMS)
+  (reliability_fit.fit_registration).
 
 The held-out session is then predicted with those constants: per sample the height error and
-reliable_min_elevation_deg (twin.planner.reliability's formulas with the fold's constants),
+reliable_min_elevation_deg (twin.planner.reliability.reliable_on_views with the fold's constants:
+the crossing evaluate's rule finds on the predicted registrations of the session's views),
 per view-elevation band the registration (RMS over the samples' configurations in the band,
 measured and predicted). A second prediction feeds the held-out session's measured height error
 to the registration model alone (which part of a miss is the height model's). The photometric
@@ -49,7 +49,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from geometry_sessions import plan_key  # noqa: E402
-from reliability_fit import POSE_BAND_DEG, fit_registration, sample_records, scene_relief_texel  # noqa: E402
+from reliability_fit import (POSE_BAND_DEG, fit_registration, sample_records, scene_relief_texel,  # noqa: E402
+                             scene_shapes)
 
 from pipeline.capture_design import capture_design  # noqa: E402
 from pipeline.evaluate import ELEVATION_BANDS_DEG  # noqa: E402
@@ -69,9 +70,8 @@ FULL = rel.FULL_DESIGN
 # docs/experiments/grazing_geometry.md) for what its sessions have no data on, and from none for the
 # paths that model did not have (a fold whose sessions saw no sample take one predicts nothing for it)
 PRE_ISSUE_38 = {"HEIGHT_ERROR_FRACTION": 0.36, "SHALLOW_ERROR_FRACTION": 0.55,
-                "REGISTRATION_GAIN": 0.9, "REGISTRATION_GAIN_HIDDEN": 0.9, "REGISTRATION_GAIN_HIDDEN_REFINED": 0.9,
-                "HIDE_PARALLAX_TEXEL": 1.0,
-                "POSE_FLOOR_TEXEL": 0.05}  # (one gain for every view: the parallax then changes nothing)
+                "REGISTRATION_GAIN": 0.9, "REGISTRATION_GAIN_REFINED": 0.9,
+                "POSE_FLOOR_TEXEL": 0.05}  # (one gain for every view)
 FOLD_BASE = dict(CURRENT, **{n: PRE_ISSUE_38.get(n) for n in FITTED})
 
 MIN_WEIGHT_FOR_FIT = 0.5  # a shallow sample's fraction is fitted from the ones its gloss gate let in this far
@@ -85,13 +85,20 @@ def weight_of(sample: dict) -> float:
 
 # -- the model with explicit constants: twin.planner.reliability's *_with functions
 
-def predict_reliable(relief, k: dict, design=FULL, normal_weight=1.0) -> float | None:
-    """The reliable elevation from the relief with the constants ``k`` (``normal_weight``: as far
-    as the gloss gate lets a shallow sample's normals in; 1, matte, is the plan's prediction);
-    None where the fold has no constant for the sample's path."""
-    h = rel.height_error_with(relief, design, k, normal_weight)
-    path = rel.height_path(relief, design, k["RELIEF_KEPT_TEXEL"])
-    return None if h is None else rel.reliable_elevation_with(h, k, relief_rms_texel=relief, path=path)
+def predict_reliable(s: dict, k: dict, design=FULL, normal_weight=1.0, height_err=None) -> float | None:
+    """The reliable elevation of sample record ``s`` (reliability_fit.sample_records: its relief and
+    its views' elevations and F) with the constants ``k``, as `rigtwin plan` predicts it on the
+    session's views (twin.planner.reliability.reliable_on_views; ``normal_weight``: as far as the
+    gloss gate lets a shallow sample's normals in, 1, matte, is the plan's prediction;
+    ``height_err``: the measured one instead of the prediction); None where the fold has no
+    constant for the sample's path."""
+    h = rel.height_error_with(s["relief"], design, k, normal_weight) if height_err is None else height_err
+    path = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"])
+    if h is None:
+        return None
+    el = [e for e, _r, _f in s["configs"]]
+    f = [x for _e, _r, x in s["configs"]]
+    return rel.reliable_on_views(el, h, k, path, f, s.get("curve"))[0]
 
 
 # -- fitting
@@ -148,12 +155,12 @@ def band_registration(samples, k: dict | None = None, use_measured_height=False,
         meas, pred = [], []
         for s in samples:
             h = s["height_err"] if use_measured_height else (rel.height_error_with(s["relief"], design, k) if k else None)
-            for e, r in s["configs"]:
+            for e, r, f in s["configs"]:
                 if r is not None and lo <= e < hi:
                     meas.append(r)
                     if k is not None:
                         path = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"])
-                        pred.append(None if h is None else float(rel.registration_with(e, h, k, s["relief"], path)))
+                        pred.append(None if h is None else float(rel.registration_with(e, h, k, path, f)))
         rec = {"band_deg": [lo, min(hi, 90)], "n": len(meas),
                "measured": float(np.sqrt(np.mean(np.square(meas)))) if meas else None}
         if k is not None:  # none where a sample of the band has no prediction (a path the fold never saw)
@@ -178,13 +185,13 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
         design = held.get("design_model", FULL)
         rows = []
         for s in held["samples"]:
-            pred = predict_reliable(s["relief"], k, design)
+            pred = predict_reliable(s, k, design)
             path = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"])
             shallow = path in rel.SHALLOW_PATHS
-            pred_gated = predict_reliable(s["relief"], k, design, 0.0) if shallow else None
-            pred_proc = predict_reliable(s["relief"], k, design, weight_of(s)) if shallow else pred
-            pred_h = rel.reliable_elevation_with(s["height_err"], k, relief_rms_texel=s["relief"], path=path)
-            pred_now = predict_reliable(s["relief"], now, design)
+            pred_gated = predict_reliable(s, k, design, 0.0) if shallow else None
+            pred_proc = predict_reliable(s, k, design, weight_of(s)) if shallow else pred
+            pred_h = predict_reliable(s, k, design, height_err=s["height_err"])
+            pred_now = predict_reliable(s, now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
                          "path": path,
                          "height_err_predicted": rel.height_error_with(s["relief"], design, k),
@@ -235,19 +242,23 @@ def photometric_record(manifest: dict, names: list) -> dict:
 
 
 def session_design(out: Path, rec: dict, rig, spacing: float) -> tuple:
-    """(Design, record) of a session from its plan's directions of the configurations it captured
-    and its scale (pipeline.capture_design: what `rigtwin plan --capture-scale` would say)."""
+    """(Design, record, {configuration id: view_dir}) of a session from its plan's directions of
+    the configurations it captured and its scale (pipeline.capture_design: what `rigtwin plan
+    --capture-scale` would say)."""
     plan = json.loads((out / "_plans" / plan_key(rec["plan_args"]) / "plan.json").read_text())
     byid = {c["id"]: c for c in plan["configurations"]}
     cfgs = [byid[i] for i in rec["configuration_ids"]]
     a, _, b = str(rec["scale"]).partition("/")
     scale = float(a) / float(b) if b else float(a)
-    return capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], rig, spacing, scale)
+    design, design_rec = capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], rig, spacing,
+                                        scale)
+    return design, design_rec, {c["id"]: c["view_dir"] for c in cfgs}
 
 
 def load(out: Path, names=None) -> list:
     index = json.loads((out / "sessions.json").read_text())
-    relief = scene_relief_texel(ROOT / index.get("scene", "scenes/default.yaml"))
+    shapes = scene_shapes(ROOT / index.get("scene", "scenes/default.yaml"))
+    relief = scene_relief_texel(shapes=shapes)
     order = index.get("order") or list(index["sessions"])
     rig, spacing = load_rig(DEFAULT_RIG), load_physical(DEFAULT_PHYSICAL).texel_spacing
     sessions = []
@@ -259,13 +270,15 @@ def load(out: Path, names=None) -> list:
         if not ev_path.exists():
             continue
         ev = json.loads(ev_path.read_text())
-        samples = sample_records(ev, relief)
+        design, design_rec, view_dirs = session_design(out, rec, rig, spacing)
+        samples = sample_records(ev, relief, shapes, view_dirs)
+        for smp in samples:
+            smp["curve"] = [list(map(float, x)) for x in shapes[smp["name"]].curve()]
         man_path = out / rec["manifest"]
         photo = photometric_record(json.loads(man_path.read_text()), [s["name"] for s in samples]) \
             if man_path.exists() else None
         for smp, ph in zip(samples, (photo or {}).get("samples", [])):
             smp["normal_weight"] = ph["normal_weight"] if ph["name"] == smp["name"] else None
-        design, design_rec = session_design(out, rec, rig, spacing)
         sessions.append({"name": name, "design": rec, "design_model": design, "capture_design": design_rec,
                          "samples": samples, "photometric": photo,
                          "registration_rms_texel": ev.get("registration_rms_texel"),

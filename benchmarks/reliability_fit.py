@@ -4,10 +4,11 @@ For each EVAL_JSON (``rigtwin evaluate --json``) of a session of SCENE: per samp
 (RMS of the truth's heights over the extract), the measured height error, and per configuration
 the registration against height_error / tan(view elevation). Prints the fitted
 HEIGHT_ERROR_FRACTION (height error over relief, samples whose relief exceeds the floor) and
-the registration's constants (fit_registration: REGISTRATION_GAIN and REGISTRATION_GAIN_HIDDEN,
-least squares through the origin of registration on height_err / tan e over the views below 60
-deg that see the whole sample and those its relief hides part of, split at HIDE_PARALLAX_TEXEL,
-the grid's best; POSE_FLOOR_TEXEL from the views at or above 75 deg), then, with the constants twin.planner.reliability holds now, each sample's predicted
+the registration's constants (fit_registration: REGISTRATION_GAIN and REGISTRATION_GAIN_REFINED,
+least squares through the origin of registration on F height_err / tan e over the views below 60
+deg, F each view's share of the error in the texels it sees from the scene's height map,
+twin.planner.reliability.ReliefShape; POSE_FLOOR_TEXEL from the views at or above 75 deg), then,
+with the constants twin.planner.reliability holds now, each sample's predicted
 reliable_min_elevation_deg against the measured one. The functions (scene_relief_texel,
 sample_records, registration_points, fit_registration_gain, fit_registration) are what benchmarks/geometry_holdout.py
 fits its leave-one-session-out folds with.
@@ -25,46 +26,58 @@ import numpy as np
 from pipeline.evaluate import reliable_min_elevation
 from twin.planner.physical import DEFAULT_PHYSICAL, load_physical
 from twin.planner import reliability as rel
-from twin.planner.reliability import constants, predicted_reliable_min_elevation_deg, relief_from_scene
+from twin.planner.reliability import constants, predicted_reliable_min_elevation_deg, relief_shapes_from_scene
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.simulator.scene import DEFAULT_SCENE, load_scene
 
 MAX_FIT_ELEVATION_DEG = 60.0   # registration points of views below this enter the gains' fit
 POSE_BAND_DEG = 75.0           # views at or above this give the pose floor
-HIDE_PARALLAX_GRID = tuple(round(0.5 + 0.1 * i, 1) for i in range(16))  # 0.5 to 2.0 texel
 
 
-def scene_relief_texel(scene_path=DEFAULT_SCENE) -> dict:
-    """{sample name: RMS relief of the truth over the extract, in texel spacings}."""
+def scene_shapes(scene_path=DEFAULT_SCENE) -> dict:
+    """{sample name: twin.planner.reliability.ReliefShape of the truth's extract}."""
     rig = load_rig(DEFAULT_RIG)
+    return {name: shape for _slot, (name, shape) in sorted(relief_shapes_from_scene(load_scene(str(scene_path)),
+                                                                                   rig).items())}
+
+
+def scene_relief_texel(scene_path=DEFAULT_SCENE, shapes: dict | None = None) -> dict:
+    """{sample name: RMS relief of the truth over the extract, in texel spacings}."""
     spacing = load_physical(DEFAULT_PHYSICAL).texel_spacing
-    return {name: r / spacing for _slot, (name, r) in sorted(relief_from_scene(load_scene(str(scene_path)), rig).items())}
+    return {name: s.rms_m / spacing for name, s in (shapes or scene_shapes(scene_path)).items()}
 
 
-def sample_records(ev: dict, relief: dict) -> list:
+def sample_records(ev: dict, relief: dict, shapes: dict | None = None, view_dirs: dict | None = None) -> list:
     """Per sample of an evaluate JSON: name, relief (texel), height error (texel), the
-    configurations' (view elevation, registration) and the measured reliable elevation
-    (interpolated, with its status and the views' range)."""
+    configurations' (view elevation, registration, F: the share of the error the view sees, from
+    ``shapes`` {name: ReliefShape} and ``view_dirs`` {configuration id: plan view_dir}, 1 without)
+    and the measured reliable elevation (interpolated, with its status and the views' range)."""
     out = []
+    ids = [c["id"] for c in ev.get("per_configuration", [])]
     for s, h_err in zip(ev["samples"], ev["height_rms_texel_per_sample"]):
         cs = s["by_configuration"]
         e = [c["view_elevation_deg"] for c in cs]
         r = [c["registration_rms_texel"] for c in cs]
+        f = [1.0] * len(cs)
+        if shapes and view_dirs:
+            if len(ids) != len(cs):
+                raise ValueError(f"{s['name']}: {len(cs)} configurations by sample, {len(ids)} in per_configuration")
+            f = list(shapes[s["name"]].factors([view_dirs[i] for i in ids]))
         meas, st = reliable_min_elevation(e, r, interpolate=True)
         out.append({"name": s["name"], "relief": float(relief[s["name"]]), "height_err": float(h_err),
-                    "configs": [(float(a), None if b is None else float(b)) for a, b in zip(e, r)],
+                    "configs": [(float(a), None if b is None else float(b), float(c)) for a, b, c in zip(e, r, f)],
                     "reliable_measured": meas, "reliable_status": st,
                     "view_min": float(min(e)) if e else None, "view_max": float(max(e)) if e else None})
     return out
 
 
 def registration_points(samples: list, max_elevation_deg=MAX_FIT_ELEVATION_DEG):
-    """(x, y) arrays: height_err / tan(e) and the registration, views below ``max_elevation_deg``."""
+    """(x, y) arrays: F height_err / tan(e) and the registration, views below ``max_elevation_deg``."""
     rx, ry = [], []
     for s in samples:
-        for e, r in s["configs"]:
+        for e, r, f in s["configs"]:
             if r is not None and e < max_elevation_deg:
-                rx.append(s["height_err"] / math.tan(math.radians(e)))
+                rx.append(f * s["height_err"] / math.tan(math.radians(e)))
                 ry.append(r)
     return np.asarray(rx, float), np.asarray(ry, float)
 
@@ -75,48 +88,34 @@ def fit_registration_gain(rx, ry) -> float:
     return float(rx @ ry / (rx @ rx))
 
 
-def fit_registration(samples: list, k: dict, grid=HIDE_PARALLAX_GRID, paths: dict | None = None) -> dict:
-    """REGISTRATION_GAIN, REGISTRATION_GAIN_HIDDEN, REGISTRATION_GAIN_HIDDEN_REFINED,
-    HIDE_PARALLAX_TEXEL and POSE_FLOOR_TEXEL (the docstring of benchmarks/geometry_holdout.py);
-    {} (``k``'s stay) where the samples have no registration points. ``paths``: {id(sample):
-    twin.planner.reliability.height_path} (None: every sample 'refined')."""
+def fit_registration(samples: list, k: dict, paths: dict | None = None) -> dict:
+    """REGISTRATION_GAIN, REGISTRATION_GAIN_REFINED (the views below MAX_FIT_ELEVATION_DEG of the
+    samples on twin.planner.reliability.FULLY_REFINED_PATHS and of the others: least squares through
+    the origin of registration on F height_err / tan e) and POSE_FLOOR_TEXEL (views at or above
+    POSE_BAND_DEG, the fitted height part taken out in quadrature, RMS); {} (``k``'s stay) where the
+    samples have no registration points. A set without points borrows the other's gain.
+    ``paths``: {id(sample): twin.planner.reliability.height_path} (None: every sample 'refined')."""
     def path_of(s):
         return "refined" if paths is None else paths.get(id(s))
 
-    pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e < MAX_FIT_ELEVATION_DEG]
-    if not any(s["height_err"] > 0 for s, _e, _r in pts):
+    pts = [(s, e, r, f) for s in samples for e, r, f in s["configs"] if r is not None and e < MAX_FIT_ELEVATION_DEG]
+    if not any(s["height_err"] > 0 for s, _e, _r, _f in pts):
         return {}
-    top_pts = [(s, e, r) for s in samples for e, r in s["configs"] if r is not None and e >= POSE_BAND_DEG]
-    names = {"seen": "REGISTRATION_GAIN", "hidden": "REGISTRATION_GAIN_HIDDEN",
-             "hidden refined": "REGISTRATION_GAIN_HIDDEN_REFINED"}
-    best = None
-    for par in grid:
-        kk = dict(k, HIDE_PARALLAX_TEXEL=par)
-        split = {key: ([], []) for key in names}  # (height_err / tan e, registration)
-        for s, e, r in pts:
-            key = "seen" if e >= rel.hide_elevation_deg(s["relief"], kk) else (
-                "hidden refined" if path_of(s) in rel.FULLY_REFINED_PATHS else "hidden")
-            split[key][0].append(s["height_err"] / math.tan(math.radians(e)))
-            split[key][1].append(r)
-        g = {key: fit_registration_gain(*xy) if xy[0] and any(xy[0]) else None for key, xy in split.items()}
-        # a set without points borrows: hidden <-> hidden refined, then the seen gain
-        g["hidden"] = g["hidden"] if g["hidden"] is not None else g["hidden refined"]
-        g["hidden refined"] = g["hidden refined"] if g["hidden refined"] is not None else g["hidden"]
-        for key in ("hidden", "hidden refined"):
-            if g[key] is None:
-                g[key] = g["seen"]
-        if g["seen"] is None:
-            g["seen"] = g["hidden"]
-        kk.update({names[key]: float(v) for key, v in g.items()})
-        top = [r * r - float(rel.registration_height_part(e, s["height_err"], s["relief"], kk, path_of(s))) ** 2
-               for s, e, r in top_pts]
-        if top:
-            kk["POSE_FLOOR_TEXEL"] = float(np.sqrt(max(0.0, np.mean(top))))
-        sse = sum((float(rel.registration_with(e, s["height_err"], kk, s["relief"], path_of(s))) - r) ** 2
-                  for s, e, r in pts)
-        if best is None or sse < best[0]:
-            best = (sse, {n: kk[n] for n in (*names.values(), "HIDE_PARALLAX_TEXEL", "POSE_FLOOR_TEXEL")})
-    return best[1]
+    names = {"refined": "REGISTRATION_GAIN_REFINED", "other": "REGISTRATION_GAIN"}
+    split = {key: ([], []) for key in names}
+    for s, e, r, f in pts:
+        key = "refined" if path_of(s) in rel.FULLY_REFINED_PATHS else "other"
+        split[key][0].append(f * s["height_err"] / math.tan(math.radians(e)))
+        split[key][1].append(r)
+    g = {key: fit_registration_gain(*xy) if xy[0] and any(xy[0]) else None for key, xy in split.items()}
+    g["refined"] = g["refined"] if g["refined"] is not None else g["other"]
+    g["other"] = g["other"] if g["other"] is not None else g["refined"]
+    kk = dict(k, **{names[key]: float(v) for key, v in g.items()})
+    top = [r * r - (float(rel.registration_with(e, s["height_err"], dict(kk, POSE_FLOOR_TEXEL=0.0), path_of(s), f)))
+           ** 2 for s in samples for e, r, f in s["configs"] if r is not None and e >= POSE_BAND_DEG]
+    if top:
+        kk["POSE_FLOOR_TEXEL"] = float(np.sqrt(max(0.0, np.mean(top))))
+    return {n: kk[n] for n in (*names.values(), "POSE_FLOOR_TEXEL")}
 
 
 def main(argv=None):
@@ -124,7 +123,7 @@ def main(argv=None):
     ap.add_argument("evals", nargs="+")
     ap.add_argument("--scene", default=str(DEFAULT_SCENE))
     a = ap.parse_args(argv)
-    relief = scene_relief_texel(a.scene)
+    relief = scene_relief_texel(a.scene)  # (no plan here: F = 1 for every view)
     hx, hy, rx, ry, all_samples = [], [], [], [], []
     for path in a.evals:
         ev = json.loads(open(path).read())

@@ -61,15 +61,16 @@ def capture_design(light_dirs, view_dirs, rig, texel_spacing_m: float, scale: fl
 
 
 def plan_design_report(configurations, rig, reliefs: dict | None = None, names: dict | None = None,
-                       scale: float = 1.0) -> tuple:
+                       scale: float = 1.0, shapes: dict | None = None) -> tuple:
     """What `rigtwin plan` and `rigtwin validate` report of a plan's design: (the per-slot
     reliability prediction on it, twin.planner.reliability.reliability_report, None without
     ``reliefs`` {slot: m}; the photometric check's record; the rest of ``capture_design``'s record)
-    of ``configurations`` (the plan's, each with light_dir and view_dir) at image ``scale``."""
+    of ``configurations`` (the plan's, each with light_dir and view_dir) at image ``scale``;
+    ``shapes`` {slot: twin.planner.reliability.ReliefShape}: the samples' height maps, where known."""
     spacing = load_physical(physical_beside_or_default(rig), check_names=False).texel_spacing
     design, rec = capture_design([c.light_dir for c in configurations], [c.view_dir for c in configurations], rig,
                                  spacing, scale)
     photometric = rec.pop("photometric")
     reliability = None if reliefs is None else reliability_report([c.view_dir for c in configurations], reliefs,
-                                                                   spacing, names, design)
+                                                                   spacing, names, design, shapes)
     return reliability, photometric, rec

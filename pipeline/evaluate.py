@@ -57,6 +57,9 @@ from pipeline.visibility import visible_from
 from twin import fileio
 from twin.errors import RigTwinError
 from twin.planner.kinematics import camera_centre
+# the crossing rule lives with the plan's model, which predicts the same figure before the capture
+from twin.planner.reliability import REGISTRATION_BOUND_TEXEL as RELIABLE_REGISTRATION_TEXEL
+from twin.planner.reliability import reliable_min_elevation
 from twin.session import session_sha256
 
 EVAL_KEYS = ("focal_rel_err", "principal_point_err_px", "reproj_rms_px", "pose_rot_err_deg", "pose_trans_err_mm",
@@ -328,39 +331,6 @@ def elevation_bands(per_config, reg, reg_planar, bands_deg=ELEVATION_BANDS_DEG) 
                     "registration_rms_texel_planar": float(np.sqrt(np.mean(rp ** 2))) if rp.size else None,
                     "reflectance_rel_rms": _rms_sq([per_config[k].get("reflectance_sq") for k in sel])})
     return out
-
-
-RELIABLE_REGISTRATION_TEXEL = 0.5  # the issue's bound: half a texel
-
-
-def reliable_min_elevation(elevations_deg, registration, bound=RELIABLE_REGISTRATION_TEXEL, interpolate=False):
-    """(lowest elevation, status): walking down from the highest view elevation, the lowest one
-    before the first whose registration RMS reaches ``bound`` (None values, a sample not seen,
-    are skipped). status 'measured' when a lower view failed, 'lower_bound' when every view
-    passed (the data says nothing below the lowest view), 'none' when the highest view fails.
-    ``interpolate``: when measured, the elevation where the registration, linear in cot(elevation)
-    between the last passing and the first failing view, reaches ``bound`` (the crossing between
-    two views instead of the passing view's elevation: a 13-view session spaces them 6 deg). The
-    registration error of a height error grows as cot(e) (twin.planner.reliability), so this is
-    the crossing of that curve through the two views; linear in elevation, a 3x3 grid's views at
-    34 and 90 deg put the corduroy's crossing at 62 deg where the curve through them gives 53
-    (docs/experiments/geometry_holdout.md); 6 deg apart the two differ by about a degree."""
-    pts = sorted(((e, r) for e, r in zip(elevations_deg, registration) if r is not None), key=lambda t: -t[0])
-    if not pts:
-        return None, "none"
-    last = None
-    for e, r in pts:
-        if not r < bound:
-            if last is None:
-                return None, "none"
-            if not interpolate:
-                return last[0], "measured"
-            (e1, r1), (e0, r0) = last, (e, r)
-            c0, c1 = (1.0 / math.tan(math.radians(max(x, 1e-6))) for x in (e0, e1))
-            c = c0 + (c1 - c0) * (r0 - bound) / (r0 - r1)
-            return float(math.degrees(math.atan2(1.0, c))), "measured"
-        last = (e, r)
-    return last[0], "lower_bound"
 
 
 def _sample_names(truth: Path, n: int) -> list:

@@ -14,7 +14,7 @@ from twin.journal import JOURNAL, SESSION
 from twin.planner.calibration_plan import with_calibration_counts as calibration_overrides
 from twin.planner.physical import load_physical, physical_beside_or_default
 from twin.planner.plan_report import calibration_groups, write_plan
-from twin.planner.reliability import parse_relief_mm, relief_from_scene
+from twin.planner.reliability import parse_relief_mm, relief_shapes_from_scene
 from twin.planner.rig import DEFAULT_RIG, load_rig
 from twin.planner.sampling import PATTERNS, make_pattern
 from twin.simulator.exposure import check_scene, parse_bracket
@@ -98,8 +98,9 @@ def run(args) -> int:
                     workers=args.workers, disk_cache=not args.no_cache)
     from pipeline.capture_design import plan_design_report  # lazy: the pipeline's rules, for this check only
 
+    relief_m, names, shapes = reliefs or (None, None, None)
     reliability, photometric, design_rec = plan_design_report([res.configurations[i] for i in res.order], rig,
-                                                              *(reliefs or (None, None)), scale=args.capture_scale)
+                                                              relief_m, names, scale=args.capture_scale, shapes=shapes)
     plan, details = write_plan(args.out, res, reliability=reliability, photometric=photometric, design=design_rec)
     out = Path(args.out).resolve()
     tl = res.timeline
@@ -138,14 +139,15 @@ def run(args) -> int:
 
 
 def _reliefs(args, rig):
-    """(reliefs {slot: m}, names) from --scene and/or --relief-mm, each slot one of the holder's
-    (None without either)."""
+    """(reliefs {slot: m}, names, shapes {slot: ReliefShape}) from --scene (its height maps) and/or
+    --relief-mm (a number: no map, so every view is taken to see the whole sample), each slot one
+    of the holder's (None without either)."""
     if not (args.relief_mm or args.scene):
         return None
-    reliefs, names = {}, {}
+    reliefs, names, shapes = {}, {}, {}
     if args.scene:
-        for slot, (name, r) in relief_from_scene(load_scene(args.scene), rig).items():
-            reliefs[slot], names[slot] = r, name
+        for slot, (name, shape) in relief_shapes_from_scene(load_scene(args.scene), rig).items():
+            reliefs[slot], names[slot], shapes[slot] = shape.rms_m, name, shape
     phys = load_physical(physical_beside_or_default(rig))
     if args.relief_mm:
         given = parse_relief_mm(args.relief_mm)
@@ -154,7 +156,9 @@ def _reliefs(args, rig):
             raise RigTwinError(f"--relief-mm {args.relief_mm}: slot {bad[0]} is not a holder slot of {phys.source} "
                                f"(its slots: {', '.join(map(str, phys.slots))})")
         reliefs.update(given)
-    return reliefs, names
+        for slot in given:
+            shapes.pop(slot, None)
+    return reliefs, names, shapes
 
 
 def exposure_check(args, rig, plan, out):

@@ -17,6 +17,20 @@ from twin.planner import reliability as rel  # noqa: E402
 
 RELIEF = {"shantung": 0.13, "corduroy": 0.75, "cotton": 0.09, "leather": 0.235}
 ELEV = [81.0, 66.0, 52.0, 40.0, 30.0, 20.0, 12.0, 6.0]
+# each view's share of the error it sees (twin.planner.reliability.ReliefShape.factors): the corduroy
+# hides its grooves from 30 deg down, the others only at the lowest view
+FACTORS = {name: np.array([1.0] * 4 + ([0.85, 0.8, 0.75, 0.7] if name == "corduroy" else [1.0, 1.0, 1.0, 0.9]))
+           for name in RELIEF}
+VIEW_DIRS = {i: [np.cos(np.radians(e)), 0.0, np.sin(np.radians(e))] for i, e in enumerate(ELEV)}
+
+
+class _Shape:  # a ReliefShape's factors without a height map
+    def __init__(self, f):
+        self.f = f
+
+    def factors(self, view_dirs):
+        assert len(view_dirs) == len(self.f)
+        return self.f
 
 
 def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL_DESIGN) -> dict:
@@ -27,35 +41,34 @@ def synthetic_eval(k: dict, height_scale=1.0, noise=0.0, seed=0, design=rel.FULL
     for name, r in RELIEF.items():
         h = height_scale * rel.height_error_with(r, design, k)
         path = rel.height_path(r, design, k["RELIEF_KEPT_TEXEL"])
-        reg = rel.registration_with(ELEV, h, k, r, path) * (1 + noise * rng.standard_normal(len(ELEV)))
+        reg = rel.registration_with(ELEV, h, k, path, FACTORS[name]) * (1 + noise * rng.standard_normal(len(ELEV)))
         samples.append({"name": name, "by_configuration": [{"view_elevation_deg": e, "registration_rms_texel": float(x)}
                                                           for e, x in zip(ELEV, reg)]})
         heights.append(h)
-    return {"samples": samples, "height_rms_texel_per_sample": heights}
+    return {"samples": samples, "height_rms_texel_per_sample": heights,
+            "per_configuration": [{"id": i} for i in range(len(ELEV))]}
 
 
 def session(name, ev):
-    return {"name": name, "samples": sample_records(ev, RELIEF)}
+    return {"name": name, "samples": sample_records(ev, RELIEF, {n: _Shape(f) for n, f in FACTORS.items()}, VIEW_DIRS)}
 
 
 def test_known_relation_recovered():
     truth = dict(gh.CURRENT, HEIGHT_ERROR_FRACTION=0.42, SHALLOW_ERROR_FRACTION=0.8,
-                 REGISTRATION_GAIN=1.1, REGISTRATION_GAIN_HIDDEN=0.8, REGISTRATION_GAIN_HIDDEN_REFINED=0.7,
-                 HIDE_PARALLAX_TEXEL=1.2, POSE_FLOOR_TEXEL=0.06)
+                 REGISTRATION_GAIN=1.1, REGISTRATION_GAIN_REFINED=0.7, POSE_FLOOR_TEXEL=0.06)
     sessions = [session(f"s{i}", synthetic_eval(truth, seed=i)) for i in range(4)]
     k = gh.fit_constants(sessions)
     assert k["HEIGHT_ERROR_FRACTION"] == pytest.approx(0.42, abs=1e-9)
     assert k["SHALLOW_ERROR_FRACTION"] == pytest.approx(0.8, abs=1e-9)
-    # through the origin on hypot(pose, g x): a little above g where x is small against the pose floor
+    # through the origin on hypot(pose, g F x): a little above g where x is small against the pose floor;
+    # the refined corduroy's gain apart from the other samples', each with its views' F
     assert k["REGISTRATION_GAIN"] == pytest.approx(1.1, rel=0.03)
-    # the shallow samples' hidden views (6 deg) and the refined corduroy's (30 deg and below) apart
-    assert k["REGISTRATION_GAIN_HIDDEN"] == pytest.approx(0.8, rel=0.03)
-    assert k["REGISTRATION_GAIN_HIDDEN_REFINED"] == pytest.approx(0.7, rel=0.03)
-    # the views fix the parallax only to within their spacing: 1.1 and below would hide the leather's
-    # 12 deg view, 1.4 and above leave the corduroy's 30 deg one seen (1.3 differs from the truth's
-    # 1.2 only on the shantung's 6 deg view, where the envelope's floor makes the two agree to 3 %)
-    assert 1.2 <= k["HIDE_PARALLAX_TEXEL"] <= 1.3
+    assert k["REGISTRATION_GAIN_REFINED"] == pytest.approx(0.7, rel=0.03)
     assert k["POSE_FLOOR_TEXEL"] == pytest.approx(0.06, rel=0.05)
+    # without the factors the corduroy's low views look like a lower gain: F is what separates them
+    flat = [{"name": s["name"], "samples": [dict(x, configs=[(e, r, 1.0) for e, r, _f in x["configs"]])
+                                            for x in s["samples"]]} for s in sessions]
+    assert gh.fit_constants(flat)["REGISTRATION_GAIN_REFINED"] < 0.7 * 0.97
     # the held-out prediction of a session made by the same model is its measured reliable elevation
     for fo in gh.loo(sessions):
         for r in fo["samples"]:

@@ -150,7 +150,7 @@ def test_a_budget_below_the_duration_fails_naming_it():
     assert v["verdict"] == "fail" and _check(v, "total_duration_s")["status"] == "fail"
 
 
-def test_views_below_a_samples_reliable_elevation_warn_naming_the_sample():
+def test_configurations_predicted_over_half_a_texel_warn_naming_the_sample():
     rel = [{"name": "corduroy", "predicted_reliable_min_elevation_deg": 26.0, "configurations_below": 15,
             "fraction_below": 0.27, "relief_rms_mm": 0.146},
            {"name": "cotton", "predicted_reliable_min_elevation_deg": 12.0, "configurations_below": 0,
@@ -160,11 +160,12 @@ def test_views_below_a_samples_reliable_elevation_warn_naming_the_sample():
     c = _check(v, "reliable_elevation.corduroy")
     assert c["status"] == "warn" and c["kind"] == "protocol" and "corduroy" in c["label"] and "26 deg" in c["bound"]
     assert _check(v, "reliable_elevation.cotton")["status"] == "pass"
-    # a shallow sample whose views are all above its matte end but some below its gated end (the plane's
-    # heights if its gloss gates the shading out) warns too, naming that end
+    # a shallow sample none of whose configurations is predicted over half a texel at its matte end but
+    # some at its gated end (the plane's heights if its gloss gates the shading out) warns too, naming that end
     rel[1].update(predicted_reliable_min_elevation_deg_gated=20.0, configurations_below_gated=4)
     c = _check(verdict(_summary(**{"stages.plan.figures.reliability": rel}), load_rig()), "reliable_elevation.cotton")
-    assert c["status"] == "warn" and "(20 if gated)" in c["bound"] and "4 configurations view below 20 deg" in c["note"]
+    assert c["status"] == "warn" and "; 20 if gated" in c["bound"] and c["value"] == 4
+    assert "4 configurations are predicted to register over half a texel if its gloss gates" in c["note"]
     rel[1].update(configurations_below_gated=0)
     assert _check(verdict(_summary(**{"stages.plan.figures.reliability": rel}), load_rig()),
                   "reliable_elevation.cotton")["status"] == "pass"

@@ -24,12 +24,12 @@ def test_prediction_is_where_the_model_meets_the_bound():
 
         assert predicted_height_error_texel(relief) == pytest.approx(h)
         if relief == 0.0:  # a flat sample: only the pose floor, under the bound at every elevation
-            assert e == 0.0 and float(predicted_registration_texel(1.0, h, relief)) < REGISTRATION_BOUND_TEXEL
+            assert e == 0.0 and float(predicted_registration_texel(1.0, h)) < REGISTRATION_BOUND_TEXEL
             continue
         # the model's registration at that elevation is the bound itself (the definition)
         from twin.planner.reliability import height_path
 
-        assert float(predicted_registration_texel(e, h, relief, height_path(relief))) == pytest.approx(
+        assert float(predicted_registration_texel(e, h, height_path(relief))) == pytest.approx(
             REGISTRATION_BOUND_TEXEL, rel=1e-9)
     # deeper relief: registered only at higher elevations; the zenith keeps the pose floor
     es = [predicted_reliable_min_elevation_deg(r) for r in (0.2, 0.75, 2.0, 20.0)]
@@ -37,45 +37,96 @@ def test_prediction_is_where_the_model_meets_the_bound():
     assert float(predicted_registration_texel(90.0, 5.0)) == pytest.approx(POSE_FLOOR_TEXEL, abs=1e-9)
 
 
-def test_hidden_views_lower_the_gain_and_the_crossing_is_the_first_failing_elevation():
-    """Below the elevation where a relief hides part of its sample (parallax relief / tan e over
-    HIDE_PARALLAX_TEXEL) the gain is REGISTRATION_GAIN_HIDDEN; walking down from the zenith the
-    predicted reliable elevation is where the registration first reaches the bound, also where
-    the gain's step jumps the curve over it."""
+def _ridges(n=96, period=12, depth_texel=3.0, pixel=1e-4):
+    """A corduroy-like relief: flat ridges along y parted by grooves 3 texels wide (heights vary with
+    x only; the holder plane z = 0 around the map, the ridges' tops)."""
+    x = np.arange(n)
+    return np.tile(np.where(x % period < 3, -depth_texel * pixel, 0.0), (n, 1)), pixel
+
+
+def _view(e, az=0.0):
+    c = math.cos(math.radians(e))
+    return [c * math.cos(math.radians(az)), c * math.sin(math.radians(az)), math.sin(math.radians(e))]
+
+
+def test_a_view_registers_the_error_it_sees_and_ridges_hide_it_across_not_along():
+    """ReliefShape.factors: F = 1 where a view sees every texel (the zenith, any view of a flat map,
+    a view along the ridges), under 1 across them low down, falling as the view descends (the
+    grooves' bottoms hidden first: they carry the most of (h - mean)^2); the any-azimuth curve lies
+    between; F enters the registration as a factor of the height part."""
     from twin.planner import reliability as rel
 
-    k = dict(rel.constants(), REGISTRATION_GAIN=1.0, REGISTRATION_GAIN_HIDDEN=0.8, HIDE_PARALLAX_TEXEL=1.0,
-             POSE_FLOOR_TEXEL=0.03)
-    relief = 0.75
-    e_hide = rel.hide_elevation_deg(relief, k)
-    assert e_hide == pytest.approx(math.degrees(math.atan(0.75)))
-    h = 0.3
-    x = h / np.tan(np.radians([60.0, e_hide + 0.1, e_hide - 0.1, 10.0]))
-    x_hide = h / math.tan(math.radians(e_hide))
-    part = rel.registration_height_part([60.0, e_hide + 0.1, e_hide - 0.1, 10.0], h, relief, k)
-    # seen: gain 1.0; just below the hiding elevation the envelope holds the value there (0.8 x is less);
-    # far below, the hidden gain's 0.8 x
-    assert part == pytest.approx([x[0], x[1], x_hide, 0.8 * x[3]])
-    assert 0.8 * x[2] < x_hide and 0.8 * x[3] > x_hide
-    assert rel.hide_elevation_deg(0.0, k) == 0.0  # a flat sample hides nothing
+    h, px = _ridges()
+    shape = rel.ReliefShape(h, px)
+    assert shape.rms_m == pytest.approx(np.std(h))
+    assert shape.factor(_view(90)) == 1.0
+    across = shape.factors([_view(e, 0) for e in (80, 40, 20, 10, 5)])
+    along = shape.factors([_view(e, 90) for e in (80, 40, 20, 10, 5)])
+    # along the ridges only the grooves' ends hide their bottoms (the holder plane around the map, as
+    # evaluate's march has it): a share q = 3 / tan(10 deg) / 96 of each groove at 10 deg; a quarter
+    # of the texels are grooves, 2.25 texels under the mean, the rest ridges 0.75 over it
+    q, g2, r2 = 3 / math.tan(math.radians(10)) / 96, 2.25 ** 2, 0.75 ** 2
+    mean_all = 0.25 * g2 + 0.75 * r2
+    mean_seen = (mean_all - 0.25 * q * g2) / (1 - 0.25 * q)
+    assert along[3] == pytest.approx(math.sqrt(mean_seen / mean_all), abs=0.01)
+    assert np.all(along[1:] > across[1:])
+    assert across[0] == pytest.approx(1.0, abs=1e-9)
+    assert np.all(np.diff(across) <= 1e-9) and across[-1] < 0.8
+    es, f = shape.curve()
+    assert list(es) == sorted(es) and np.all((f > 0) & (f <= 1 + 1e-9))
+    i10 = list(es).index(11.0)
+    assert shape.factor(_view(11, 0)) < f[i10] < 1.0
+    assert rel.ReliefShape(np.zeros((8, 8)), px).factor(_view(5, 30)) == 1.0  # flat
+    with pytest.raises(RigTwinError, match="2-D height map"):
+        rel.ReliefShape(np.zeros(5), px)
+    with pytest.raises(RigTwinError, match="pixel size"):
+        rel.ReliefShape(np.zeros((4, 4)), 0.0)
+    k = dict(rel.constants(), POSE_FLOOR_TEXEL=0.0)
+    assert float(rel.registration_with(20.0, 0.3, k, "stereo", 0.5)) == pytest.approx(
+        0.5 * float(rel.registration_with(20.0, 0.3, k, "stereo")))
+
+
+def test_the_crossing_on_a_plans_views_is_evaluates_and_gains_follow_the_path():
+    """reliable_on_views: the predicted registrations through pipeline.evaluate's own crossing
+    rule; a view along the ridges fails where one across them at the same elevation passes, so the
+    plan's reliable elevation depends on its views' azimuths; without views, the any-azimuth
+    curve's crossing (the first failing elevation walking down)."""
+    from pipeline.evaluate import reliable_min_elevation
+    from twin.planner import reliability as rel
+
+    k = dict(rel.constants(), REGISTRATION_GAIN=1.0, REGISTRATION_GAIN_REFINED=0.8, POSE_FLOOR_TEXEL=0.03)
+    assert rel.registration_gain(k, "refined") == 0.8 and rel.registration_gain(k, "multi-view") == 0.8
+    assert rel.registration_gain(k, "stereo") == 1.0 and rel.registration_gain(k) == 1.0
+    assert rel.reliable_min_elevation is reliable_min_elevation  # one rule, evaluate's
+    h_m, px = _ridges()
+    shape = rel.ReliefShape(h_m, px)
+    h = 0.25
+    for az in (0.0, 90.0):
+        views = [_view(e, az) for e in (70, 45, 30, 25, 20, 15, 10)]
+        el = [math.degrees(math.asin(v[2])) for v in views]
+        e, st, reg, e_any = rel.reliable_on_views(el, h, k, "stereo", shape.factors(views), shape.curve())
+        assert st == "measured"
+        assert e == pytest.approx(reliable_min_elevation(el, reg, interpolate=True)[0]), az
+        if az == 0.0:
+            e_across = e
+    assert e > e_across  # along the ridges the view sees the grooves' error
     grid = np.arange(0.5, 90.0, 0.01)
-    # a fit may also give the hidden views the higher gain: then a height error whose seen-gain crossing
-    # lies below the hiding elevation and hidden-gain crossing above it fails first at the step (h 0.34)
-    for kk in (k, dict(k, REGISTRATION_GAIN_HIDDEN=1.2)):
-        for h in (0.05, 0.2, 0.3, 0.33, 0.34, 0.36, 0.4, 0.6, 1.5):
-            e = rel.reliable_elevation_with(h, kk, relief_rms_texel=relief)
-            reg = rel.registration_with(grid, h, kk, relief)
-            fails = grid[reg >= REGISTRATION_BOUND_TEXEL]
-            first = fails.max() if fails.size else 0.0  # the highest elevation that fails
-            assert e == pytest.approx(first, abs=0.02), (kk["REGISTRATION_GAIN_HIDDEN"], h)
-    assert rel.reliable_elevation_with(0.34, dict(k, REGISTRATION_GAIN_HIDDEN=1.2),
-                                       relief_rms_texel=relief) == pytest.approx(e_hide)
-    # a relief both refinements worked on takes the refined hidden gain, any other path the plain one
-    k2 = dict(k, REGISTRATION_GAIN_HIDDEN_REFINED=0.6)
-    assert rel.hidden_gain(k2, "refined") == 0.6 and rel.hidden_gain(k2, "multi-view") == 0.6
-    assert rel.hidden_gain(k2, "stereo") == 0.8 and rel.hidden_gain(k2) == 0.8
-    assert (rel.reliable_elevation_with(0.3, k2, relief_rms_texel=relief, path="refined")
-            < rel.reliable_elevation_with(0.3, k2, relief_rms_texel=relief, path="stereo"))
+    es, f = shape.curve()
+    reg = rel.registration_with(grid, h, k, "stereo", np.interp(grid, es, f))
+    first = grid[reg >= REGISTRATION_BOUND_TEXEL].max()
+    assert rel.reliable_elevation_with(h, k, path="stereo", curve=(es, f)) == pytest.approx(first, abs=0.06)
+    assert rel.reliable_on_views([], h, k, "stereo", None, (es, f))[:2] == (
+        rel.reliable_elevation_with(h, k, path="stereo", curve=(es, f)), "any azimuth")
+    # every view passes: at or below the lowest view
+    e, st, _, e_any = rel.reliable_on_views([80.0, 60.0], h, k, "stereo")
+    assert st == "lower_bound" and e == pytest.approx(min(e_any, 60.0))
+    # the curve as the shape's method (computed only when needed) or as its tuple: the same
+    assert (rel.reliable_on_views([80.0, 60.0], h, k, "stereo", None, shape.curve)[0]
+            == rel.reliable_on_views([80.0, 60.0], h, k, "stereo", None, (es, f))[0])
+    assert rel.reliable_on_views([80.0, 10.0], h, k, "stereo", None, shape.curve)[3] is None  # crossed: not needed
+    # without a map F = 1, the higher (safer) elevation
+    assert rel.reliable_elevation_with(h, k, path="stereo") >= rel.reliable_elevation_with(h, k, path="stereo",
+                                                                                          curve=(es, f))
 
 
 def test_a_shallow_sample_is_refined_as_far_as_its_gloss_gate_lets_it():
@@ -98,12 +149,12 @@ def test_a_shallow_sample_is_refined_as_far_as_its_gloss_gate_lets_it():
     views = [[math.cos(math.radians(e)), 0.0, math.sin(math.radians(e))] for e in (80, 40, 15)]
     shallow, deep = reliability_report(views, {0: 0.2 * 1.953125e-4, 1: 0.75 * 1.953125e-4}, 1.953125e-4)
     assert shallow["predicted_reliable_min_elevation_deg_gated"] == pytest.approx(
-        rel.reliable_elevation_with(0.2, k, relief_rms_texel=0.2))
+        rel.reliable_on_views([80, 40, 15], 0.2, k, "plane")[0])
     assert shallow["predicted_reliable_min_elevation_deg_gated"] > shallow["predicted_reliable_min_elevation_deg"]
     assert deep["predicted_reliable_min_elevation_deg_gated"] is None and deep["configurations_below_gated"] is None
-    # the warning counts the views below either end (the 15 deg view is below the gated end only: 10 and 22 deg)
+    # the warning counts the views predicted over half a texel at either end (the 15 deg view at the gated end only)
     assert shallow["configurations_below"] == 0 and shallow["configurations_below_gated"] == 1
-    assert "1 below" in shallow["warning"] and "if its gloss gates the shading out" in shallow["warning"]
+    assert "(1 if its gloss gates the shading out" in shallow["warning"]
     assert shallow["prediction_spread_deg"] == rel.PREDICTION_SPREAD_DEG["shallow refined"]
 
 
@@ -120,8 +171,10 @@ def test_report_counts_views_below_and_warns():
     rep = reliability_report(views, {0: 0.0, 1: 1.46e-4}, 1.953125e-4, {1: "corduroy"})
     flat, deep = rep
     e_deep = deep["predicted_reliable_min_elevation_deg"]
-    assert deep["configurations_below"] == sum(e < e_deep for e in (80, 60, 40, 20, 5))
-    assert deep["warning"].startswith("corduroy:") and f"below {e_deep:.0f} deg" in deep["warning"]
+    # no map: every view sees the whole sample, registration falls monotonically with elevation
+    assert deep["relief_map"] is False and deep["predicted_reliable_status"] == "measured"
+    assert deep["configurations_below"] == sum(e < e_deep for e in (80, 60, 40, 20, 5)) > 0
+    assert deep["warning"].startswith("corduroy:") and f"reliable down to {e_deep:.0f} deg" in deep["warning"]
     assert flat["name"] == "slot 0"
     with pytest.raises(RigTwinError, match="texel spacing"):
         reliability_report(views, {0: 0.0}, 0.0)
@@ -139,6 +192,8 @@ def test_plan_with_a_scene_predicts_and_warns(tmp_path, capsys):
     slot2 = next(r for r in rel if r["slot"] == 2)
     assert slot2["relief_rms_mm"] == pytest.approx(0.5)
     assert slot2["predicted_reliable_min_elevation_deg"] > by["corduroy"]["predicted_reliable_min_elevation_deg"]
-    assert "warning: " in err and "registration is predicted over 0.5 texel" in err
+    assert "warning: " in err and "predicted to register over 0.5 texel" in err
+    # the scene's maps give its slots' view factors; the user's number has none
+    assert by["corduroy"]["relief_map"] is True and slot2["relief_map"] is False
     assert "Registration reliability (predicted)" in (out / "report.html").read_text()
     assert np.isfinite([r["predicted_reliable_min_elevation_deg"] for r in rel]).all()

@@ -52,7 +52,7 @@ from twin import fileio
 from twin.errors import RigTwinError
 from twin.planner.plan import make_plan
 from twin.planner.plan_report import PLAN_KEYS, write_plan
-from twin.planner.reliability import relief_from_scene
+from twin.planner.reliability import relief_shapes_from_scene
 from twin.planner.rig import load_rig
 from twin.planner.sampling import make_pattern
 from twin.session import session_sha256
@@ -349,15 +349,16 @@ def stage_plan(s: Settings):
     opts = s.pattern_options()
     inputs = {"rig_sha256": rig.sha256, "budget_hours": rig.protocol.budget_hours, "pattern": s.pattern,
               "options": opts, "scene_sha256": load_scene(s.scene).sha256,
-              "directions_sha256": _file_sha(s.directions) if s.directions else None}
+              "directions_sha256": _file_sha(s.directions) if s.directions else None,
+              "software": _software_sha("twin/planner")}  # a changed reliability model redoes the plan
 
     def work(d):
         res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
-        rel = relief_from_scene(load_scene(s.scene), rig)
+        rel = relief_shapes_from_scene(load_scene(s.scene), rig)
         # what the process stage can do with the protocol on the rig's camera (scale 1), not the preset's
         reliability, photometric, design_rec = plan_design_report(
-            [res.configurations[i] for i in res.order], rig, {k: v[1] for k, v in rel.items()},
-            {k: v[0] for k, v in rel.items()})
+            [res.configurations[i] for i in res.order], rig, {k: v[1].rms_m for k, v in rel.items()},
+            {k: v[0] for k, v in rel.items()}, shapes={k: v[1] for k, v in rel.items()})
         for w in [w for r in reliability for w in (r["warning"], r["height_warning"])] + [photometric["warning"]]:
             if w:
                 s.log(f"warning: {w}")

@@ -171,8 +171,8 @@ def run_checks(run: dict) -> list:
 
 
 def reliability_checks(plan: dict) -> list:
-    """Each sample's predicted reliable elevation (twin.planner.reliability, from its relief)
-    against the protocol's views: configurations that view it lower register over half a texel."""
+    """Each sample's predicted registration on the protocol's configurations (twin.planner.reliability,
+    from its relief and, with a scene, its height map): those predicted over half a texel."""
     out = []
     for r in plan.get("reliability") or []:
         below = r.get("configurations_below") or 0
@@ -180,18 +180,19 @@ def reliability_checks(plan: dict) -> list:
         e_gated, below_gated = r.get("predicted_reliable_min_elevation_deg_gated"), r.get("configurations_below_gated")
         gated = e_gated is not None and bool(below_gated)
         if below:
-            note = (f"{r['fraction_below']:.0%} of the configurations view lower, where its registration is "
-                    f"predicted over half a texel (relief {r['relief_rms_mm']:.3f} mm RMS): drop or accept them")
+            note = (f"{r['fraction_below']:.0%} of the configurations are predicted to register over half a texel "
+                    f"(relief {r['relief_rms_mm']:.3f} mm RMS; reliable down to "
+                    f"{r['predicted_reliable_min_elevation_deg']:.0f} deg): drop or accept them")
         elif gated:
-            note = (f"{below_gated} configurations view below {e_gated:.0f} deg, where its registration is predicted "
-                    f"over half a texel if its gloss gates the shading out (its heights then stay the plane): "
+            note = (f"{below_gated} configurations are predicted to register over half a texel if its gloss gates the "
+                    f"shading out (its heights then stay the plane; reliable down to {e_gated:.0f} deg): "
                     f"drop or accept them")
         else:
-            note = "every view above it"
-        out.append(check(f"reliable_elevation.{r['name']}", f"{r['name']}: views below its reliable elevation",
+            note = "every configuration predicted under half a texel"
+        out.append(check(f"reliable_elevation.{r['name']}", f"{r['name']}: configurations predicted over half a texel",
                          max(below, below_gated or 0), "warn" if below or gated else "pass",
-                         f"none below {r['predicted_reliable_min_elevation_deg']:.0f} deg"
-                         + (f" ({e_gated:.0f} if gated)" if e_gated is not None else ""), "configurations", note))
+                         f"none (reliable down to {r['predicted_reliable_min_elevation_deg']:.0f} deg"
+                         + (f"; {e_gated:.0f} if gated)" if e_gated is not None else ")"), "configurations", note))
         if "height_warning" in r:  # plans from before the design-aware model have no height check
             h = r["predicted_height_error_texel"]
             out.append(check(f"height_design.{r['name']}", f"{r['name']}: height error the design allows", h,

@@ -282,7 +282,7 @@ def reliability_html(rel) -> str:
     if not rel:
         return ""
     head = ("sample", "relief RMS (mm)", "heights (process stage)", "predicted height error (texel)",
-            "reliable down to (deg)", "configurations below")
+            "reliable down to (deg)", "configurations predicted over half a texel")
     rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", escape(r.get("height_path", "refined")),
                f"{r['predicted_height_error_texel']:.2f}",
                f"{r['predicted_reliable_min_elevation_deg']:.0f}"
@@ -293,7 +293,10 @@ def reliability_html(rel) -> str:
                f"{r['configurations_below']} ({r['fraction_below']:.0%})") for r in rel)
     return ("<h2>Registration reliability (predicted)</h2><p>Lowest view elevation at which each sample's "
             "texture registers to half a texel, from its expected relief and what the process stage can do "
-            "with this design (twin.planner.reliability; heights: 'refined' or 'shallow refined' where a "
+            "with this design, on this plan's views: each configuration's registration is predicted from "
+            "the share of the height error its view sees on the sample's height map (with a scene; a relief "
+            "given as a number is taken as seen whole), and the elevation is where evaluate would find the "
+            "crossing (twin.planner.reliability; heights: 'refined' or 'shallow refined' where a "
             "refinement runs, 'stereo' or 'plane' where none can). A shallow sample is refined only if its "
             "normals pass the gloss gate, which its gloss decides: 'if gated' is its reliable elevation "
             "when they do not (its heights stay the plane). &plusmn;: the 90th percentile of how far such "

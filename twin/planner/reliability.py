@@ -18,15 +18,21 @@ on a glossy one), so the lowest elevation at which a sample still registers to
                   height_err = relief_rms (1 - w (1 - f)). Its gloss is not known before the
                   capture, so the plan gives both ends: w = 1 (matte, the prediction) and w = 0
                   (gated: the plane)
-    registration(e) = sqrt(POSE_FLOOR_TEXEL^2 + (g(e) x)^2)
-    g(e) x = REGISTRATION_GAIN x (x = height_err / tan e) down to the elevation where the
-             sample's relief starts hiding part of it (parallax relief_rms / tan e =
-             HIDE_PARALLAX_TEXEL), REGISTRATION_GAIN_HIDDEN x below it (_REFINED where both
-             refinements worked on the relief: ``hidden_gain``), never less than at that
-             elevation: the texels a view does not see are not registered by it, and they are the
-             deepest ones, where the height error concentrates (on the refined corduroy, half of
-             it in the lowest fifth)
-    reliable_min_elevation = the e where registration(e) = REGISTRATION_BOUND_TEXEL
+    registration(v) = sqrt(POSE_FLOOR_TEXEL^2 + (g F(v) height_err / tan e)^2) at a view v of
+             elevation e: g = REGISTRATION_GAIN (REGISTRATION_GAIN_REFINED where both refinements
+             worked on the relief, ``registration_gain``); F(v) the share of the height error in
+             the texels v sees (evaluate registers only those). The error is taken where the relief
+             is: proportional to each texel's height about the sample's mean, so F(v) =
+             sqrt(mean over the texels v sees of (h - mean h)^2 / the same over all), computed on
+             the sample's height map (``ReliefShape``: the twin scene's, or a profile the user
+             gives) with the pipeline's own visibility march. A view that hides the grooves of a
+             deep relief registers better than its elevation alone says, one along a corduroy's
+             ridges hides nothing; without a map F = 1 (every view sees the whole sample: the
+             higher, safer elevation)
+    reliable_min_elevation = on a plan's views, pipeline.evaluate.reliable_min_elevation of the
+             predicted registrations (walking down from the highest view, the crossing before the
+             first view over REGISTRATION_BOUND_TEXEL: what evaluate measures on the capture);
+             for any azimuth, the same on the curve of F averaged over azimuths
 
 The constants are measured against ``rigtwin evaluate``'s height RMS and
 ``reliable_min_elevation_deg`` on fourteen sessions of the default scene of different designs
@@ -44,7 +50,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from twin.errors import RigTwinError
-from twin.planner.physical import extract_slices
+from twin.planner.physical import extract_slices, slot_placement
+from twin.visibility import visible_from
 
 REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # Each height path's fraction of the relief, and the registration's gains and floor, fitted on the
@@ -69,7 +76,6 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
 HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372 [0.369, 0.375])
 SHALLOW_ERROR_FRACTION = 0.50    # of a relief the stereo drops, refined, normals let in (fit 0.505 [0.491, 0.514])
-REGISTRATION_GAIN = 1.02         # views that see the whole sample (fit 1.018 [1.014, 1.020])
 POSE_FLOOR_TEXEL = 0.024         # (fit 0.024 [0.018, 0.027])
 STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900 [0.899, 0.901])
 LOWRES_ERROR_FRACTION = 0.53     # kept, photometric under a pixel per texel (fit 0.530 [0.513, 0.543])
@@ -78,31 +84,26 @@ LOWRES_SHALLOW_ERROR_FRACTION = 0.72  # shallow, photometric under a pixel per t
 # the corduroy before the photometric refinement existed (pipeline.mvs_refine: 0.469 of 0.747 texel)
 MULTIVIEW_ERROR_FRACTION = 0.63
 HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: the plan warns above it
-# The registration counts the texels a view sees (pipeline.evaluate): where a relief hides some, they
-# are its deepest, which carry more than their share of the height error (the refined corduroy: its
-# lowest 20 % of texels 47-54 % of the squared error), so the gain there is lower. A view hides part
-# of a sample when its parallax, relief_rms / tan(e), exceeds HIDE_PARALLAX_TEXEL (the truth's
-# visible fraction, averaged over azimuth: the corduroy 0.97 at 36 deg, parallax 1.0; the leather
-# 0.97 at 18 deg, 0.7). They are fitted together, on views below 60 deg (the parallax by a grid
-# search); before, one gain for every view (0.90) ran low on the views that see everything. Fed each
-# session's measured height error, the held-out gap's RMS over the 56 samples 1.81 -> 1.33 deg (on the
-# five sessions no model choice saw, 1.86 -> 1.04). The hiding is gradual, the step is not: at 1/8 the
-# corduroy crosses half a texel at 33-41 deg, just above the step (36.7 deg), where the seen gain
-# predicts it 2 deg too high on average; and it depends on the view's azimuth to the corduroy's ridges
-# (views across them: gain 0.75 refined, 0.88 otherwise; along them 0.81, 0.97), which no relief RMS carries.
-REGISTRATION_GAIN_HIDDEN = 0.89   # views below the hiding elevation (fit 0.891 [0.887, 0.903])
-# ... and where both refinements worked on a kept relief (the corduroy at 1/4: 0.75-0.82 on six
-# sessions, against 0.89-0.93 on the eight without the multi-view refinement or any): they recover what
-# the views see, and the error left is where none does. 'multi-view' alone (no session) is taken as such.
-REGISTRATION_GAIN_HIDDEN_REFINED = 0.78  # (fit 0.783 [0.771, 0.790])
+# The registration counts the texels a view sees (pipeline.evaluate); where a relief hides some,
+# they are its deepest, which carry more than their share of the height error, and the view registers
+# better (``ReliefShape.factors``). The gains are fitted on views below 60 deg, through the origin of
+# registration on F(v) height_err / tan e (benchmarks/reliability_fit.py fit_registration). Fed each
+# session's measured height error, the held-out gap of the reliable elevation over the 56 samples has
+# an RMS of 0.88 deg, max 2.6 (1.33 and 5.8 with the model before, a step to a lower gain below the
+# elevation where relief / tan e = 1 texel: it gave views along the corduroy's ridges, which hide
+# nothing, the hidden views' gain); per view, the refined corduroy's registration follows it to 5.0 %
+# RMS (log ratio; the step 7.2 %), the other samples' to 9.4 % (9.6 %).
+REGISTRATION_GAIN = 1.03         # (fit 1.032 [1.024, 1.037])
+# ... where both refinements worked on a kept relief (the corduroy at 1/4): they recover what the views
+# see, and the error left is where none does. 'multi-view' alone (no session) is taken as such.
+REGISTRATION_GAIN_REFINED = 0.95  # (fit 0.952 [0.940, 0.965])
 FULLY_REFINED_PATHS = ("refined", "multi-view")
-HIDE_PARALLAX_TEXEL = 1.0        # (fit 1.0, every fold)
 
 # How far the reliable elevation predicted for a sample on each path lay from the measured one on the
 # held-out sessions (benchmarks/geometry_holdout.py, "Held-out gap per height path", given the gloss
 # gate's outcome): the 90th percentile, deg. Where no held-out sample took a path, None.
-PREDICTION_SPREAD_DEG = {"refined": 4.7, "multi-view": None, "photometric, low resolution": 6.2, "stereo": 0.5,
-                         "shallow refined": 1.9, "shallow, low resolution": 2.7, "plane": 0.6}
+PREDICTION_SPREAD_DEG = {"refined": 2.4, "multi-view": None, "photometric, low resolution": 4.7, "stereo": 1.3,
+                         "shallow refined": 2.0, "shallow, low resolution": 2.5, "plane": 0.7}
 # each path's constant (None: the plane, whose error is the relief itself)
 PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
                  "photometric, low resolution": "LOWRES_ERROR_FRACTION", "stereo": "STEREO_ERROR_FRACTION",
@@ -110,9 +111,7 @@ PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ER
                  "shallow, low resolution": "LOWRES_SHALLOW_ERROR_FRACTION", "plane": None}
 CONSTANT_NAMES = ("RELIEF_KEPT_TEXEL", "HEIGHT_ERROR_FRACTION", "MULTIVIEW_ERROR_FRACTION", "LOWRES_ERROR_FRACTION",
                   "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "LOWRES_SHALLOW_ERROR_FRACTION",
-                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_HIDDEN",
-                  "REGISTRATION_GAIN_HIDDEN_REFINED", "HIDE_PARALLAX_TEXEL",
-                  "POSE_FLOOR_TEXEL")
+                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_REFINED", "POSE_FLOOR_TEXEL")
 
 
 def constants() -> dict:
@@ -176,76 +175,84 @@ def height_error_with(relief_rms_texel: float, design: Design, k: dict, normal_w
     return f * relief_rms_texel
 
 
-def hide_elevation_deg(relief_rms_texel: float, k: dict) -> float:
-    """The view elevation (deg) below which a relief hides part of its sample: where its parallax
-    relief / tan(e) reaches HIDE_PARALLAX_TEXEL (0 for a flat sample)."""
-    return math.degrees(math.atan2(max(0.0, float(relief_rms_texel)), k["HIDE_PARALLAX_TEXEL"]))
+def reliable_min_elevation(elevations_deg, registration, bound=REGISTRATION_BOUND_TEXEL, interpolate=False):
+    """(lowest elevation, status): walking down from the highest view elevation, the lowest one
+    before the first whose registration RMS reaches ``bound`` (None values, a sample not seen,
+    are skipped). status 'measured' when a lower view failed, 'lower_bound' when every view
+    passed (the data says nothing below the lowest view), 'none' when the highest view fails.
+    ``interpolate``: when measured, the elevation where the registration, linear in cot(elevation)
+    between the last passing and the first failing view, reaches ``bound`` (the crossing between
+    two views instead of the passing view's elevation: a 13-view session spaces them 6 deg). The
+    registration error of a height error grows as cot(e) (``registration_with``), so this is
+    the crossing of that curve through the two views; linear in elevation, a 3x3 grid's views at
+    34 and 90 deg put the corduroy's crossing at 62 deg where the curve through them gives 53
+    (docs/experiments/geometry_holdout.md); 6 deg apart the two differ by about a degree."""
+    pts = sorted(((e, r) for e, r in zip(elevations_deg, registration) if r is not None), key=lambda t: -t[0])
+    if not pts:
+        return None, "none"
+    last = None
+    for e, r in pts:
+        if not r < bound:
+            if last is None:
+                return None, "none"
+            if not interpolate:
+                return last[0], "measured"
+            (e1, r1), (e0, r0) = last, (e, r)
+            c0, c1 = (1.0 / math.tan(math.radians(max(x, 1e-6))) for x in (e0, e1))
+            c = c0 + (c1 - c0) * (r0 - bound) / (r0 - r1)
+            return float(math.degrees(math.atan2(1.0, c))), "measured"
+        last = (e, r)
+    return last[0], "lower_bound"
 
 
-def hidden_gain(k: dict, path: str | None = None) -> float:
-    """The gain below the hiding elevation: REGISTRATION_GAIN_HIDDEN_REFINED for a relief both
-    refinements worked on (``FULLY_REFINED_PATHS``: what the views see is recovered, the error stays
-    where they do not), REGISTRATION_GAIN_HIDDEN otherwise."""
-    return k["REGISTRATION_GAIN_HIDDEN_REFINED"] if path in FULLY_REFINED_PATHS else k["REGISTRATION_GAIN_HIDDEN"]
+def registration_gain(k: dict, path: str | None = None) -> float:
+    """REGISTRATION_GAIN_REFINED for a relief both refinements worked on (``FULLY_REFINED_PATHS``),
+    REGISTRATION_GAIN otherwise."""
+    return k["REGISTRATION_GAIN_REFINED"] if path in FULLY_REFINED_PATHS else k["REGISTRATION_GAIN"]
 
 
-def registration_height_part(elevation_deg, height_err_texel, relief_rms_texel: float, k: dict,
-                             path: str | None = None) -> np.ndarray:
-    """The height error's part of the registration (texel) at each elevation, x = height_err /
-    tan(e): REGISTRATION_GAIN x down to ``hide_elevation_deg``, REGISTRATION_GAIN_HIDDEN x below
-    it, never less than at the hiding elevation (the step's envelope: a view lower than another
-    does not register better, and the hiding grows gradually, not at one elevation)."""
+def registration_with(elevation_deg, height_err_texel, k: dict, path: str | None = None, factor=1.0) -> np.ndarray:
+    """The registration RMS (texel) at each elevation of a sample with this height error
+    (``path``: its height path, ``height_path``; it decides the gain; ``factor``: each view's share
+    F of the height error in the texels it sees, ``ReliefShape.factors``, 1 without a map)."""
     e = np.radians(np.clip(np.asarray(elevation_deg, float), 1e-3, 90.0))
     with np.errstate(divide="ignore"):
-        x = height_err_texel / np.tan(e)
-    x_hide = _x_hide(height_err_texel, relief_rms_texel, k)
-    seen = k["REGISTRATION_GAIN"] * np.minimum(x, x_hide)
-    return np.where(x > x_hide, np.maximum(hidden_gain(k, path) * x, seen), seen)
+        x = registration_gain(k, path) * np.asarray(factor, float) * height_err_texel / np.tan(e)
+    return np.hypot(k["POSE_FLOOR_TEXEL"], x)
 
 
-def _x_hide(height_err_texel: float, relief_rms_texel: float, k: dict) -> float:
-    """height_err / tan(hide elevation) (inf for a flat sample: it hides nothing)."""
-    if not relief_rms_texel > 0:
-        return math.inf
-    return height_err_texel * k["HIDE_PARALLAX_TEXEL"] / relief_rms_texel
-
-
-def registration_with(elevation_deg, height_err_texel, k: dict, relief_rms_texel: float = 0.0,
-                      path: str | None = None) -> np.ndarray:
-    """The registration RMS (texel) at each elevation of a sample with this height error and relief
-    (``path``: its height path, ``height_path``; it decides the hidden gain)."""
-    return np.hypot(k["POSE_FLOOR_TEXEL"], registration_height_part(elevation_deg, height_err_texel,
-                                                                    relief_rms_texel, k, path))
+CURVE_STEP_DEG = 0.05  # the elevation step the crossing of a factor curve is found on
 
 
 def reliable_elevation_with(height_err_texel: float, k: dict, bound=REGISTRATION_BOUND_TEXEL,
-                            relief_rms_texel: float = 0.0, path: str | None = None) -> float:
-    """The elevation (deg) where ``registration_with`` reaches ``bound`` (it grows monotonically
-    as the view descends); 90 when even the zenith does not meet it."""
+                            path: str | None = None, curve=None) -> float:
+    """The elevation (deg) where ``registration_with`` reaches ``bound`` walking down from the
+    zenith; 90 when even the zenith does not meet it. ``curve``: (elevations deg ascending, F at
+    each), F interpolated between them (``ReliefShape.curve``); None: F = 1, a closed form."""
     room = bound ** 2 - k["POSE_FLOOR_TEXEL"] ** 2
     if room <= 0:
         return 90.0
     room = math.sqrt(room)
-    x_hide = _x_hide(height_err_texel, relief_rms_texel, k)
-    g, g_hid = k["REGISTRATION_GAIN"], hidden_gain(k, path)
-    if g * x_hide >= room:                 # it crosses where the view sees the whole sample
-        x = room / g
-    elif g_hid * x_hide >= room:           # a higher hidden gain: it jumps over the bound at the step
-        x = x_hide
-    elif g_hid > 0:
-        x = room / g_hid
-    else:
+    g = registration_gain(k, path)
+    if not g * height_err_texel > 0:
         return 0.0
-    return math.degrees(math.atan2(height_err_texel, x))
+    if curve is None:
+        return math.degrees(math.atan2(g * height_err_texel, room))
+    e = np.arange(90.0, 0.0, -CURVE_STEP_DEG)
+    f = np.interp(e, *curve)
+    over = g * f * height_err_texel / np.tan(np.radians(e)) >= room
+    if not over.any():
+        return 0.0
+    i = int(np.argmax(over))
+    return float(e[i - 1]) if i > 0 else 90.0
 
 
 def predicted_height_error_texel(relief_rms_texel: float, design: Design = FULL_DESIGN) -> float:
     return height_error_with(relief_rms_texel, design, constants())
 
 
-def predicted_registration_texel(elevation_deg, height_err_texel, relief_rms_texel: float = 0.0,
-                                 path: str | None = None) -> np.ndarray:
-    return registration_with(elevation_deg, height_err_texel, constants(), relief_rms_texel, path)
+def predicted_registration_texel(elevation_deg, height_err_texel, path: str | None = None, factor=1.0) -> np.ndarray:
+    return registration_with(elevation_deg, height_err_texel, constants(), path, factor)
 
 
 def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRATION_BOUND_TEXEL,
@@ -253,7 +260,7 @@ def predicted_reliable_min_elevation_deg(relief_rms_texel: float, bound=REGISTRA
     """The elevation (deg) where ``predicted_registration_texel`` reaches ``bound``; 90 when even
     the zenith does not meet it."""
     return reliable_elevation_with(predicted_height_error_texel(relief_rms_texel, design), constants(), bound,
-                                   relief_rms_texel, height_path(relief_rms_texel, design))
+                                   height_path(relief_rms_texel, design))
 
 
 def parse_relief_mm(spec: str) -> dict:
@@ -281,46 +288,163 @@ def parse_relief_mm(spec: str) -> dict:
 def relief_from_scene(scene, rig) -> dict:
     """{slot: (name, RMS relief in metres over the extracted square)} from a twin scene's truth
     (a twin.simulator.scene.Scene, read through its samples' maps: the planner imports no simulator)."""
-    return {int(s.slot): (s.name, float(np.std(s.maps["height"][extract_slices(rig, s.slot, s.resolution,
-                                                                                  scene.extract)])))
-            for s in scene.samples}
+    return {slot: (name, shape.rms_m) for slot, (name, shape) in relief_shapes_from_scene(scene, rig).items()}
+
+
+def relief_shapes_from_scene(scene, rig) -> dict:
+    """{slot: (name, ReliefShape of the extracted square)} from a twin scene's height maps."""
+    out = {}
+    for s in scene.samples:
+        side = slot_placement(rig, int(s.slot))[1]
+        sl = extract_slices(rig, s.slot, s.resolution, scene.extract)
+        out[int(s.slot)] = (s.name, ReliefShape(np.asarray(s.maps["height"], float)[sl], side / s.resolution))
+    return out
+
+
+@dataclass
+class _MapGrid:  # the height map's texel grid for twin.visibility (x, y from 0)
+    spacing: float
+    nx: int
+    ny: int
+    x0: float = 0.0
+    y0: float = 0.0
+
+    def xy(self):
+        return np.meshgrid(np.arange(self.nx) * self.spacing, np.arange(self.ny) * self.spacing)
+
+
+CURVE_ELEVATIONS_DEG = (2.0, 4.0, 6.0, 8.0, 11.0, 14.0, 18.0, 22.0, 27.0, 33.0, 40.0, 50.0, 65.0, 90.0)
+CURVE_AZIMUTHS = 8  # azimuths the any-azimuth curve averages F over
+
+
+class ReliefShape:
+    """A sample's height map (m, a square of ``pixel_m`` texels) and what the registration model
+    needs of it: F(v) per view direction (``factors``) and F averaged over azimuth per elevation
+    (``curve``). Views are unit vectors in the holder's frame (z up), as a plan's view_dir."""
+
+    def __init__(self, height_m, pixel_m: float):
+        h = np.asarray(height_m, float)
+        if h.ndim != 2 or min(h.shape) < 2 or not np.isfinite(h).all():
+            raise RigTwinError(f"relief map: expected a finite 2-D height map, got shape {h.shape}")
+        if not pixel_m > 0:
+            raise RigTwinError(f"relief map: pixel size must be > 0 m, got {pixel_m}")
+        self.height_m, self.pixel_m = h, float(pixel_m)
+        self.rms_m = float(np.std(h))
+        self._tex = h / self.pixel_m  # the march's heights: the holder plane, z = 0, around the map (as evaluate)
+        self._grid = _MapGrid(self.pixel_m, h.shape[1], h.shape[0])
+        self._dev2 = ((h - h.mean()) / self.pixel_m) ** 2
+        self._cache = {}
+        self._curve = None
+
+    def factor(self, view_dir) -> float:
+        """F: sqrt(mean over the texels the view sees of (h - mean)^2 / mean over all); 1 for a flat map."""
+        v = np.asarray(view_dir, float)
+        v = v / np.linalg.norm(v)
+        key = tuple(np.round(v, 6))
+        if key not in self._cache:
+            if not self._dev2.any() or v[2] >= 1.0 - 1e-12:
+                self._cache[key] = 1.0
+            else:
+                ny, nx = self._tex.shape
+                centre = np.array([nx / 2 * self.pixel_m, ny / 2 * self.pixel_m, 0.0])
+                far = centre + v * 1e3 * max(nx, ny) * self.pixel_m  # a direction: the camera far away
+                seen = visible_from(self._tex, self._grid, far)
+                self._cache[key] = float(math.sqrt(self._dev2[seen].mean() / self._dev2.mean())) if seen.any() else 0.0
+        return self._cache[key]
+
+    def factors(self, view_dirs) -> np.ndarray:
+        return np.array([self.factor(v) for v in view_dirs], float)
+
+    def curve(self) -> tuple:
+        """(elevations deg, F averaged over CURVE_AZIMUTHS azimuths at each)."""
+        if self._curve is None:
+            f = []
+            for e in CURVE_ELEVATIONS_DEG:
+                c, s = math.cos(math.radians(e)), math.sin(math.radians(e))
+                f.append(float(np.mean([self.factor((c * math.cos(a), c * math.sin(a), s))
+                                        for a in np.arange(CURVE_AZIMUTHS) * 2 * math.pi / CURVE_AZIMUTHS])))
+            self._curve = (np.array(CURVE_ELEVATIONS_DEG), np.array(f))
+        return self._curve
+
+
+def reliable_on_views(elevation_deg, height_err_texel: float, k: dict, path: str | None = None, factors=None,
+                      curve=None, bound=REGISTRATION_BOUND_TEXEL) -> tuple:
+    """(reliable elevation deg, status, predicted registration per view, the any-azimuth elevation
+    or None where not needed): the crossing pipeline.evaluate would measure on these views
+    (``reliable_min_elevation``, interpolated) of the registrations ``registration_with`` predicts
+    (``factors``: F per view, 1 without). Where every view passes ('lower_bound') the any-azimuth
+    curve's crossing (``reliable_elevation_with`` on ``curve``: the tuple, or a function giving
+    it, as ``ReliefShape.curve``; None: F = 1) if lower than the lowest view, else that view; where
+    the highest view fails ('none') the curve's crossing if higher than it, else that view; without
+    views ('any azimuth') the curve's crossing."""
+    el = np.asarray(elevation_deg, float)
+    f = np.ones(len(el)) if factors is None else np.asarray(factors, float)
+    reg = registration_with(el, height_err_texel, k, path, f) if len(el) else np.zeros(0)
+
+    def any_azimuth():
+        return reliable_elevation_with(height_err_texel, k, bound, path, curve() if callable(curve) else curve)
+
+    if not len(el):
+        e_any = any_azimuth()
+        return e_any, "any azimuth", reg, e_any
+    e, status = reliable_min_elevation(el, reg, bound, interpolate=True)
+    e_any = None
+    if status == "lower_bound":
+        e_any = any_azimuth()
+        e = min(e_any, float(el.min()))
+    elif status == "none":
+        e_any = any_azimuth()
+        e = max(e_any, float(el.max()))
+    return float(e), status, reg, e_any
 
 
 def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: dict | None = None,
-                       design: Design = FULL_DESIGN) -> list:
+                       design: Design = FULL_DESIGN, shapes: dict | None = None) -> list:
     """Per slot of ``reliefs`` ({slot: metres}): the predicted height error (and the process
-    stage's path to it on ``design``) and reliable minimum elevation, and how many of the
-    configurations (view directions, world frame) view below it, with a one-line warning when any
-    does, and another when the height error is predicted over HEIGHT_BOUND_TEXEL."""
+    stage's path to it on ``design``), each configuration's registration (view directions, world
+    frame; ``shapes`` {slot: ReliefShape}: the sample's height map, for the share of the error each
+    view sees; a slot without one, F = 1) and the reliable minimum elevation evaluate would measure
+    on them (``reliable_on_views``), how many configurations are predicted over half a texel, with
+    a one-line warning when any is, and another when the height error is predicted over
+    HEIGHT_BOUND_TEXEL."""
     if not texel_spacing_m > 0:
         raise RigTwinError(f"texel spacing must be > 0 m, got {texel_spacing_m}")
     el = np.degrees(np.arcsin(np.clip([np.asarray(v, float)[2] for v in view_dirs], -1, 1)))
+    k = constants()
     out = []
     for slot in sorted(reliefs):
         r_tex = reliefs[slot] / texel_spacing_m
         h = predicted_height_error_texel(r_tex, design)
         path = height_path(r_tex, design)
-        e_min = reliable_elevation_with(h, constants(), relief_rms_texel=r_tex, path=path)
-        below = int(np.sum(el < e_min))
+        shape = (shapes or {}).get(slot)
+        f = shape.factors(view_dirs) if shape is not None else None
+        curve = shape.curve if shape is not None else None  # computed only where no view crosses
+        e_min, status, reg, _ = reliable_on_views(el, h, k, path, f, curve)
+        failing = reg >= REGISTRATION_BOUND_TEXEL
+        below = int(failing.sum())
         name = (names or {}).get(slot, f"slot {slot}")
         rec = {"slot": slot, "name": name, "relief_rms_mm": reliefs[slot] * 1e3, "relief_rms_texel": r_tex,
                "predicted_height_error_texel": h, "height_path": path,
-               "predicted_reliable_min_elevation_deg": e_min, "configurations_below": below,
+               "predicted_reliable_min_elevation_deg": e_min, "predicted_reliable_status": status,
+               "relief_map": shape is not None,
+               "configurations_below": below,
                "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None,
                # the other end for a shallow sample: its gloss gates the shading out, its heights stay the plane
-               "predicted_reliable_min_elevation_deg_gated": None,
+               "predicted_reliable_min_elevation_deg_gated": None, "configurations_below_gated": None,
                "prediction_spread_deg": PREDICTION_SPREAD_DEG.get(path)}
+        below_gated = below
         if path in SHALLOW_PATHS:
-            rec["predicted_reliable_min_elevation_deg_gated"] = reliable_elevation_with(
-                r_tex, constants(), relief_rms_texel=r_tex, path="plane")
+            e_g, _st, reg_g, _ = reliable_on_views(el, r_tex, k, "plane", f, curve)
+            below_gated = int((reg_g >= REGISTRATION_BOUND_TEXEL).sum())
+            rec.update(predicted_reliable_min_elevation_deg_gated=e_g, configurations_below_gated=below_gated)
         e_gated = rec["predicted_reliable_min_elevation_deg_gated"]
-        below_gated = int(np.sum(el < e_gated)) if e_gated is not None else below
-        rec["configurations_below_gated"] = below_gated if e_gated is not None else None
         if below or below_gated:
-            rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) view below "
-                              f"{e_min:.0f} deg, where registration is predicted over {REGISTRATION_BOUND_TEXEL} texel "
-                              + (f"({below_gated} below {e_gated:.0f} deg if its gloss gates the shading out) "
-                                 if e_gated is not None else "")
+            hi = float(el[failing].max()) if below else None
+            rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) are predicted "
+                              f"to register over {REGISTRATION_BOUND_TEXEL} texel"
+                              + (f" (views from {hi:.0f} deg down; reliable down to {e_min:.0f} deg)" if below else "")
+                              + (f" ({below_gated} if its gloss gates the shading out: reliable down to "
+                                 f"{e_gated:.0f} deg) " if e_gated is not None else " ")
                               + f"(relief {rec['relief_rms_mm']:.3f} mm RMS)")
         if h > HEIGHT_BOUND_TEXEL:
             why = "; ".join(design.why_not) or "the refined error of this relief"
