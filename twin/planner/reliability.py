@@ -91,8 +91,8 @@ HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: th
 # session's measured height error, the held-out gap of the reliable elevation over the 56 samples has
 # an RMS of 0.88 deg, max 2.6 (1.33 and 5.8 with the model before, a step to a lower gain below the
 # elevation where relief / tan e = 1 texel: it gave views along the corduroy's ridges, which hide
-# nothing, the hidden views' gain); per view, the refined corduroy's registration follows it to 5.0 %
-# RMS (log ratio; the step 7.2 %), the other samples' to 9.4 % (9.6 %).
+# nothing, the hidden views' gain); per view, the refined corduroy's registration follows it to 5.1 %
+# RMS (log ratio; with F = 1 15.8 %, the step 7.2 %), the other samples' to 9.4 % (10.8 %, 9.6 %).
 REGISTRATION_GAIN = 1.03         # (fit 1.032 [1.024, 1.037])
 # ... where both refinements worked on a kept relief (the corduroy at 1/4): they recover what the views
 # see, and the error left is where none does. 'multi-view' alone (no session) is taken as such.
