@@ -190,6 +190,8 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
             shallow = path in rel.SHALLOW_PATHS
             pred_gated = predict_reliable(s, k, design, 0.0) if shallow else None
             pred_proc = predict_reliable(s, k, design, weight_of(s)) if shallow else pred
+            pw = s.get("pilot_weight")
+            pred_pilot = (predict_reliable(s, k, design, pw) if pw is not None else None) if shallow else pred
             pred_h = predict_reliable(s, k, design, height_err=s["height_err"])
             pred_now = predict_reliable(s, now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
@@ -203,6 +205,8 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
                          "reliable_predicted_gated": pred_gated,
                          "reliable_predicted_as_processed": pred_proc,
                          "gap_as_processed_deg": reliable_gap(pred_proc, s),
+                         "pilot_weight": pw, "reliable_predicted_pilot": pred_pilot,
+                         "gap_pilot_deg": reliable_gap(pred_pilot, s),
                          "reliable_predicted_measured_height": pred_h, "gap_measured_height_deg": reliable_gap(pred_h, s),
                          "reliable_predicted_current": pred_now, "gap_current_deg": reliable_gap(pred_now, s)})
         folds.append({"held_out": held["name"], "fitted_on": [s["name"] for s in train], "constants": k,
@@ -279,6 +283,11 @@ def load(out: Path, names=None) -> list:
             if man_path.exists() else None
         for smp, ph in zip(samples, (photo or {}).get("samples", [])):
             smp["normal_weight"] = ph["normal_weight"] if ph["name"] == smp["name"] else None
+        pilot_path = out / name / "pilot" / "manifest.json"  # benchmarks/gloss_pilot.py
+        pilot = photometric_record(json.loads(pilot_path.read_text()), [s["name"] for s in samples]) \
+            if pilot_path.exists() else None
+        for smp, ph in zip(samples, (pilot or {}).get("samples", [])):
+            smp["pilot_weight"] = ph["normal_weight"] if ph["name"] == smp["name"] else None
         sessions.append({"name": name, "design": rec, "design_model": design, "capture_design": design_rec,
                          "samples": samples, "photometric": photo,
                          "registration_rms_texel": ev.get("registration_rms_texel"),
@@ -423,8 +432,13 @@ def checks(folds: list) -> dict:
                             if r[key] is None or r[key] > ELEVATION_TOLERANCE_DEG]
                            for key in ("gap_deg", "gap_as_processed_deg"))
     n = sum(len(fo["samples"]) for fo in folds)
+    # with the pilot's gate (benchmarks/gloss_pilot.py), over the sessions that have a pilot
+    piloted = [fo for fo in folds if any(r.get("pilot_weight") is not None for r in fo["samples"])]
+    pilot_fail = [(fo["held_out"], r["name"], r["gap_pilot_deg"]) for fo in piloted for r in fo["samples"]
+                  if r["gap_pilot_deg"] is None or r["gap_pilot_deg"] > ELEVATION_TOLERANCE_DEG]
     return {"n_session_samples": n, "height_failures": height_fail, "elevation_failures": gap_fail,
-            "elevation_failures_as_processed": proc_fail}
+            "elevation_failures_as_processed": proc_fail, "n_piloted_samples": sum(len(fo["samples"]) for fo in piloted),
+            "elevation_failures_pilot": pilot_fail}
 
 
 def main(argv=None):
@@ -456,6 +470,11 @@ def main(argv=None):
             print(f"reliable elevation off by > {ELEVATION_TOLERANCE_DEG:g} deg{what}, fitted on {label}: "
                   f"{len(c_[key])} of {c_['n_session_samples']}: "
                   + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in c_[key]))
+    if ch["n_piloted_samples"]:
+        print(f"reliable elevation off by > {ELEVATION_TOLERANCE_DEG:g} deg with the pilot's gloss gate "
+              f"(benchmarks/gloss_pilot.py), fitted on all other sessions: {len(ch['elevation_failures_pilot'])} of "
+              f"{ch['n_piloted_samples']} samples of the sessions with a pilot: "
+              + ", ".join(f"{a}/{b} {_f(c, '.1f')}" for a, b, c in ch["elevation_failures_pilot"]))
     fresh = [x for x in a.fresh.split(",") if x]
     if fresh:
         unknown = set(fresh) - {s["name"] for s in sessions}

@@ -43,6 +43,7 @@ def capture_design(light_dirs, view_dirs, rig, texel_spacing_m: float, scale: fl
     spread = light_spread([light_dirs[k] for k in sel])
     photo = photometric_check(sel.size, len(light_dirs), PS_DEFAULTS["min_observations"], PS_RULES,
                               light_spread=spread, min_light_spread=PS_DEFAULTS["min_light_spread"])
+    photo["passing_indices"] = [int(k) for k in sel]  # into light_dirs / view_dirs
     px = nominal_px_per_texel(rig, texel_spacing_m, scale)
     spx = stereo_px_per_texel(px)
     mvs_ok = spx >= MVS_MIN_PX_PER_TEXEL
@@ -60,17 +61,50 @@ def capture_design(light_dirs, view_dirs, rig, texel_spacing_m: float, scale: fl
     return Design(photometric=photo["ok"], multiview=mvs_ok, why_not=tuple(why), photometric_shallow=shallow_ok), rec
 
 
+def pilot_normal_weights(btf_dir, rig) -> tuple:
+    """({slot: the normal weight the gloss gate gave the sample}, [the configuration ids its
+    refinement used]) from a processed BTF of the same samples (BTF_DIR/manifest.json,
+    heightfield.refine: a pilot of the design's configurations passing the photometric rules,
+    ``rigtwin plan --pilot``); its windows are the physical description's slots in order
+    (pipeline.grid.holder_grid). Errors name the file and what is missing: no finished manifest,
+    no refinement, a refinement that did not run."""
+    from pipeline.btf_io import MANIFEST, read_manifest
+
+    path = f"{btf_dir}/{MANIFEST}"
+    ref = (read_manifest(btf_dir).get("heightfield") or {}).get("refine")
+    if not ref:
+        raise RigTwinError(f"{path}: no heightfield.refine record (processed without the photometric refinement?)")
+    if ref.get("reason"):
+        raise RigTwinError(f"{path}: the pilot's photometric refinement did not run: {ref['reason']}")
+    slots = list(load_physical(physical_beside_or_default(rig), check_names=False).slots)
+    wins = ref.get("windows") or []
+    if len(wins) != len(slots):
+        raise RigTwinError(f"{path}: {len(wins)} refined windows for the {len(slots)} holder slots {slots}: "
+                           "a pilot of another holder")
+    out = {}
+    for slot, w in zip(slots, wins):
+        x = w.get("normal_weight")
+        if x is None or not 0.0 <= float(x) <= 1.0:
+            raise RigTwinError(f"{path}: window of slot {slot} has no normal_weight in [0, 1] (got {x!r})")
+        out[int(slot)] = float(x)
+    return out, [int(i) for i in ref.get("configurations") or []]
+
+
 def plan_design_report(configurations, rig, reliefs: dict | None = None, names: dict | None = None,
-                       scale: float = 1.0, shapes: dict | None = None) -> tuple:
+                       scale: float = 1.0, shapes: dict | None = None, normal_weights: dict | None = None) -> tuple:
     """What `rigtwin plan` and `rigtwin validate` report of a plan's design: (the per-slot
     reliability prediction on it, twin.planner.reliability.reliability_report, None without
     ``reliefs`` {slot: m}; the photometric check's record; the rest of ``capture_design``'s record)
     of ``configurations`` (the plan's, each with light_dir and view_dir) at image ``scale``;
-    ``shapes`` {slot: twin.planner.reliability.ReliefShape}: the samples' height maps, where known."""
+    ``shapes`` {slot: twin.planner.reliability.ReliefShape}: the samples' height maps, where known;
+    ``normal_weights`` {slot: w}: the gloss gate's outcome where a pilot measured it
+    (``pilot_normal_weights``). The photometric record's ``passing_ids``: the configurations that
+    pass its rules (a pilot's)."""
     spacing = load_physical(physical_beside_or_default(rig), check_names=False).texel_spacing
     design, rec = capture_design([c.light_dir for c in configurations], [c.view_dir for c in configurations], rig,
                                  spacing, scale)
     photometric = rec.pop("photometric")
+    photometric["passing_ids"] = [int(configurations[k].id) for k in photometric.pop("passing_indices")]
     reliability = None if reliefs is None else reliability_report([c.view_dir for c in configurations], reliefs,
-                                                                   spacing, names, design, shapes)
+                                                                   spacing, names, design, shapes, normal_weights)
     return reliability, photometric, rec

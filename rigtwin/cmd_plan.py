@@ -57,8 +57,15 @@ def add_parser(sub, name):
                    help="twin sessions: the image scale 'rigtwin simulate --scale' will render at (default 1: the rig's "
                         "camera); the stereo's pixels per texel, so which height refinements the process stage can run "
                         "and the predicted height errors, depend on it")
+    p.add_argument("--pilot", metavar="BTF_DIR",
+                   help="a processed pilot of this design's configurations passing the photometric rules (the plan "
+                        "lists them): its gloss gate's outcome per sample (manifest heightfield.refine) replaces the "
+                        "two ends of a shallow sample's reliable elevation by one")
     p.add_argument("--scene", help="twin scene YAML: check the exposure bracket on it (twin.simulator.exposure, OUT/exposure.json) "
                                    "and take the samples' relief from its truth (--relief-mm overrides a slot)")
+
+
+PILOT_IDS_LISTED = 40  # more passing configurations than this: the ids are in plan_details.json only
 
 
 def run(args) -> int:
@@ -81,6 +88,11 @@ def run(args) -> int:
     rig = calibration_overrides(rig, args.modeling_views, args.target_views, args.no_photon_transfer,
                                 args.no_calibration)
     reliefs = _reliefs(args, rig)  # checked before the planning, not after it
+    from pipeline.capture_design import pilot_normal_weights, plan_design_report  # lazy: the pipeline's rules
+
+    if args.pilot and not reliefs:
+        raise RigTwinError("--pilot needs --scene or --relief-mm: the samples whose reliable elevation it decides")
+    weights, pilot_ids = pilot_normal_weights(args.pilot, rig) if args.pilot else (None, None)
     if args.workers is not None:
         args.workers, capped = cap_workers(args.workers, beside_this_one=True)
         if capped:
@@ -96,11 +108,10 @@ def run(args) -> int:
 
     res = make_plan(rig, pattern, tsp_method=args.tsp, progress=not args.no_progress and sys.stderr.isatty(),
                     workers=args.workers, disk_cache=not args.no_cache)
-    from pipeline.capture_design import plan_design_report  # lazy: the pipeline's rules, for this check only
-
     relief_m, names, shapes = reliefs or (None, None, None)
     reliability, photometric, design_rec = plan_design_report([res.configurations[i] for i in res.order], rig,
-                                                              relief_m, names, scale=args.capture_scale, shapes=shapes)
+                                                              relief_m, names, scale=args.capture_scale, shapes=shapes,
+                                                              normal_weights=weights)
     plan, details = write_plan(args.out, res, reliability=reliability, photometric=photometric, design=design_rec)
     out = Path(args.out).resolve()
     tl = res.timeline
@@ -124,10 +135,22 @@ def run(args) -> int:
         print(f"reliable down to {r['predicted_reliable_min_elevation_deg']:.0f}"
               + (f" +- {spread:.0f}" if spread is not None else "") + " deg (predicted"
               + (f"; {gated:.0f} deg if its gloss gates the shading out" if gated is not None else "")
+              + (f"; the pilot's gloss gate gave its normals weight {r['normal_weight']:.2f}"
+                 if r.get("normal_weight") is not None else "")
               + f"): {r['name']}, relief {r['relief_rms_mm']:.3f} mm RMS", file=sys.stderr)
         for w in (r["warning"], r["height_warning"]):
             if w:
                 print(f"warning: {w}", file=sys.stderr)
+    if any(r.get("predicted_reliable_min_elevation_deg_gated") is not None for r in reliability or []):
+        ids = photometric["passing_ids"]
+        listed = ",".join(map(str, ids)) if len(ids) <= PILOT_IDS_LISTED else "in plan_details.json photometric.passing_ids"
+        print(f"the gloss gate decides between the two ends: shoot the {len(ids)} configurations passing the "
+              f"photometric rules first (ids {listed}; a twin session: rigtwin simulate --configs those ids), "
+              "process them and plan again with --pilot BTF_DIR", file=sys.stderr)
+    if pilot_ids is not None and sorted(pilot_ids) != sorted(photometric["passing_ids"]):
+        print(f"warning: --pilot {args.pilot}: its refinement used configurations {','.join(map(str, pilot_ids))}, "
+              f"this plan's passing ones are {len(photometric['passing_ids'])} others: its gloss gate judged another "
+              "design", file=sys.stderr)
     if photometric["warning"]:
         print(f"warning: {photometric['warning']}", file=sys.stderr)
     if args.scene:

@@ -197,3 +197,75 @@ def test_plan_with_a_scene_predicts_and_warns(tmp_path, capsys):
     assert by["corduroy"]["relief_map"] is True and slot2["relief_map"] is False
     assert "Registration reliability (predicted)" in (out / "report.html").read_text()
     assert np.isfinite([r["predicted_reliable_min_elevation_deg"] for r in rel]).all()
+
+
+def _pilot(tmp_path, weights, reason=None, ids=()):
+    """A pilot BTF's manifest: only what `rigtwin plan --pilot` reads (heightfield.refine)."""
+    from pipeline.btf_io import FORMAT
+
+    d = tmp_path / "pilot"
+    d.mkdir(exist_ok=True)
+    ref = {"windows": [{"normal_weight": w} for w in weights], "configurations": list(ids)}
+    if reason:
+        ref["reason"] = reason
+    (d / "manifest.json").write_text(json.dumps({"format": FORMAT, "grid": {}, "configurations": [],
+                                                 "heightfield": {"refine": ref}}))
+    return d
+
+
+def test_a_pilot_decides_the_gloss_gate_and_a_bad_pilot_is_named(tmp_path, capsys):
+    """Without a pilot a shallow sample has two ends and the plan names the configurations a pilot
+    shoots; with one (its manifest's normal weight per slot) the shallow samples get the end its gate
+    chose and no other; a relief the stereo keeps is not affected; bad pilots are refused by name."""
+    from pipeline.capture_design import pilot_normal_weights
+    from twin.planner import reliability as rel
+    from twin.planner.rig import load_rig
+
+    args = ["plan", "--pattern", "fibonacci", "--n-views", "8", "--n-lights", "10", "--no-progress",
+            "--no-calibration", "--scene", str(DEFAULT_SCENE), "--capture-scale", "1/4"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    det = json.loads((tmp_path / "a" / "plan_details.json").read_text())
+    ids = det["photometric"]["passing_ids"]
+    assert len(ids) == det["photometric"]["configurations_passing"] > 0
+    assert f"ids {','.join(map(str, ids))}" in err and "--pilot BTF_DIR" in err
+    two = {r["name"]: r for r in det["reliability"]}
+    assert two["shantung"]["predicted_reliable_min_elevation_deg_gated"] is not None
+
+    pilot = _pilot(tmp_path, [0.0, 1.0, 1.0, 0.5], ids=ids)  # slots 0-3: the shantung gated, the leather half in
+    assert pilot_normal_weights(pilot, load_rig()) == ({0: 0.0, 1: 1.0, 2: 1.0, 3: 0.5}, ids)
+    assert main(args + ["--out", str(tmp_path / "b"), "--pilot", str(pilot)]) == 0
+    err = capsys.readouterr().err
+    assert "judged another design" not in err
+    one = {r["name"]: r for r in json.loads((tmp_path / "b" / "plan_details.json").read_text())["reliability"]}
+    assert all(r["predicted_reliable_min_elevation_deg_gated"] is None for r in one.values())
+    assert "--pilot BTF_DIR" not in err and "the pilot's gloss gate gave its normals weight 0.00" in err
+    # gated: the matte plan's other end; let in: its matte end; the corduroy (kept by the stereo) unchanged
+    assert one["shantung"]["predicted_reliable_min_elevation_deg"] == pytest.approx(
+        two["shantung"]["predicted_reliable_min_elevation_deg_gated"])
+    assert one["cotton"]["predicted_reliable_min_elevation_deg"] == pytest.approx(
+        two["cotton"]["predicted_reliable_min_elevation_deg"])
+    assert one["corduroy"] == dict(two["corduroy"], normal_weight=None)
+    k = rel.constants()
+    assert one["leather"]["predicted_height_error_texel"] == pytest.approx(rel.height_error_with(
+        one["leather"]["relief_rms_texel"], rel.Design(), k, 0.5))
+    assert (two["leather"]["predicted_reliable_min_elevation_deg"] < one["leather"]["predicted_reliable_min_elevation_deg"]
+            < two["leather"]["predicted_reliable_min_elevation_deg_gated"])
+
+    # a pilot whose refinement used other configurations: a warning naming them
+    assert main(args + ["--out", str(tmp_path / "d"), "--pilot", str(_pilot(tmp_path, [0.0, 1.0, 1.0, 0.5],
+                                                                             ids=ids[:-1]))]) == 0
+    assert "its gloss gate judged another design" in capsys.readouterr().err
+    for bad, msg in (([1.0, 1.0], "2 refined windows for the 4 holder slots"),
+                     ([1.0, 1.0, 1.0, 1.5], "slot 3 has no normal_weight in \\[0, 1\\]")):
+        with pytest.raises(RigTwinError, match=msg):
+            pilot_normal_weights(_pilot(tmp_path, bad), load_rig())
+    with pytest.raises(RigTwinError, match="did not run: 3 of 8 configurations pass"):
+        pilot_normal_weights(_pilot(tmp_path, [], reason="3 of 8 configurations pass"), load_rig())
+    (pilot / "manifest.json").unlink()  # an unfinished process: no manifest, nothing accepted
+    with pytest.raises(RigTwinError, match="no BTF manifest"):
+        pilot_normal_weights(pilot, load_rig())
+    capsys.readouterr()
+    assert main(["plan", "--pattern", "fibonacci", "--n-views", "8", "--n-lights", "10", "--no-progress",
+                 "--no-calibration", "--out", str(tmp_path / "c"), "--pilot", str(pilot)]) != 0
+    assert "--pilot needs --scene or --relief-mm" in capsys.readouterr().err

@@ -299,8 +299,9 @@ def reliability_html(rel) -> str:
             "crossing (twin.planner.reliability; heights: 'refined' or 'shallow refined' where a "
             "refinement runs, 'stereo' or 'plane' where none can). A shallow sample is refined only if its "
             "normals pass the gloss gate, which its gloss decides: 'if gated' is its reliable elevation "
-            "when they do not (its heights stay the plane). &plusmn;: the 90th percentile of how far such "
-            "predictions lay from the measured elevation on held-out twin sessions of other designs "
+            "when they do not (its heights stay the plane; a pilot, rigtwin plan --pilot, says which). "
+            "&plusmn;: the 90th percentile of how far such predictions lay from the measured elevation on "
+            "held-out twin sessions of other designs "
             "(docs/experiments/geometry_holdout.md).</p>"
             + table(rows, head=head))
 

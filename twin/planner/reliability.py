@@ -399,14 +399,16 @@ def reliable_on_views(elevation_deg, height_err_texel: float, k: dict, path: str
 
 
 def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: dict | None = None,
-                       design: Design = FULL_DESIGN, shapes: dict | None = None) -> list:
+                       design: Design = FULL_DESIGN, shapes: dict | None = None,
+                       normal_weights: dict | None = None) -> list:
     """Per slot of ``reliefs`` ({slot: metres}): the predicted height error (and the process
     stage's path to it on ``design``), each configuration's registration (view directions, world
     frame; ``shapes`` {slot: ReliefShape}: the sample's height map, for the share of the error each
     view sees; a slot without one, F = 1) and the reliable minimum elevation evaluate would measure
     on them (``reliable_on_views``), how many configurations are predicted over half a texel, with
     a one-line warning when any is, and another when the height error is predicted over
-    HEIGHT_BOUND_TEXEL."""
+    HEIGHT_BOUND_TEXEL. A shallow sample has two ends (its gloss gate lets its normals in, or not)
+    unless ``normal_weights`` {slot: w} gives the gate's outcome (a pilot's): then one."""
     if not texel_spacing_m > 0:
         raise RigTwinError(f"texel spacing must be > 0 m, got {texel_spacing_m}")
     el = np.degrees(np.arcsin(np.clip([np.asarray(v, float)[2] for v in view_dirs], -1, 1)))
@@ -414,8 +416,9 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
     out = []
     for slot in sorted(reliefs):
         r_tex = reliefs[slot] / texel_spacing_m
-        h = predicted_height_error_texel(r_tex, design)
         path = height_path(r_tex, design)
+        w = (normal_weights or {}).get(slot) if path in SHALLOW_PATHS else None
+        h = predicted_height_error_texel(r_tex, design) if w is None else height_error_with(r_tex, design, k, w)
         shape = (shapes or {}).get(slot)
         f = shape.factors(view_dirs) if shape is not None else None
         curve = shape.curve if shape is not None else None  # computed only where no view crosses
@@ -431,9 +434,9 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
                "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None,
                # the other end for a shallow sample: its gloss gates the shading out, its heights stay the plane
                "predicted_reliable_min_elevation_deg_gated": None, "configurations_below_gated": None,
-               "prediction_spread_deg": PREDICTION_SPREAD_DEG.get(path)}
+               "prediction_spread_deg": PREDICTION_SPREAD_DEG.get(path), "normal_weight": w}
         below_gated = below
-        if path in SHALLOW_PATHS:
+        if path in SHALLOW_PATHS and w is None:
             e_g, _st, reg_g, _ = reliable_on_views(el, r_tex, k, "plane", f, curve)
             below_gated = int((reg_g >= REGISTRATION_BOUND_TEXEL).sum())
             rec.update(predicted_reliable_min_elevation_deg_gated=e_g, configurations_below_gated=below_gated)
