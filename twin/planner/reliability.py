@@ -17,20 +17,21 @@ on a glossy one), so the lowest elevation at which a sample still registers to
                   stage's normal weight w, 0 for a gloss the Lambertian fit cannot explain):
                   height_err = relief_rms (1 - w (1 - f)). Its gloss is not known before the
                   capture, so the plan gives both ends: w = 1 (matte, the prediction) and w = 0
-                  (gated: the plane)
+                  (gated: the plane), unless a pilot of the passing configurations measured w
+                  (``reliability_report(normal_weights=)``, `rigtwin plan --pilot`)
     registration(v) = sqrt(POSE_FLOOR_TEXEL^2 + (g F(v) height_err / tan e)^2) at a view v of
              elevation e: g = REGISTRATION_GAIN (REGISTRATION_GAIN_REFINED where both refinements
              worked on the relief, ``registration_gain``); F(v) the share of the height error in
              the texels v sees (evaluate registers only those). The error is taken where the relief
              is: proportional to each texel's height about the sample's mean, so F(v) =
              sqrt(mean over the texels v sees of (h - mean h)^2 / the same over all), computed on
-             the sample's height map (``ReliefShape``: the twin scene's, or a profile the user
-             gives) with the pipeline's own visibility march. A view that hides the grooves of a
+             the sample's height map (``ReliefShape``: the twin scene's) with the pipeline's own
+             visibility march (twin.visibility). A view that hides the grooves of a
              deep relief registers better than its elevation alone says, one along a corduroy's
              ridges hides nothing; without a map F = 1 (every view sees the whole sample: the
              higher, safer elevation)
-    reliable_min_elevation = on a plan's views, pipeline.evaluate.reliable_min_elevation of the
-             predicted registrations (walking down from the highest view, the crossing before the
+    reliable_min_elevation = on a plan's views, ``reliable_min_elevation`` (the rule
+             pipeline.evaluate measures with, kept here) of the predicted registrations (walking down from the highest view, the crossing before the
              first view over REGISTRATION_BOUND_TEXEL: what evaluate measures on the capture);
              for any azimuth, the same on the curve of F averaged over azimuths
 
@@ -39,8 +40,8 @@ The constants are measured against ``rigtwin evaluate``'s height RMS and
 (docs/experiments/geometry_holdout.md, benchmarks/geometry_holdout.py); that file reports each
 session's figures as predicted by constants fitted without it (leave-one-session-out), with the
 samples whose predictions miss by more than 5 deg.
-The relief is a number the user gives per holder slot (RMS height about the sample's mean, mm),
-or the twin's truth when planning with a scene. Units: degrees and millimetres at the edges only.
+The relief is a number the user gives per holder slot (RMS height about the sample's mean, mm; no
+map, F = 1), or the twin's truth when planning with a scene (its height maps). Units: degrees and millimetres at the edges only.
 """
 from __future__ import annotations
 
@@ -285,14 +286,10 @@ def parse_relief_mm(spec: str) -> dict:
     return out
 
 
-def relief_from_scene(scene, rig) -> dict:
-    """{slot: (name, RMS relief in metres over the extracted square)} from a twin scene's truth
-    (a twin.simulator.scene.Scene, read through its samples' maps: the planner imports no simulator)."""
-    return {slot: (name, shape.rms_m) for slot, (name, shape) in relief_shapes_from_scene(scene, rig).items()}
-
-
 def relief_shapes_from_scene(scene, rig) -> dict:
-    """{slot: (name, ReliefShape of the extracted square)} from a twin scene's height maps."""
+    """{slot: (name, ReliefShape of the extracted square)} from a twin scene's truth (a
+    twin.simulator.scene.Scene, read through its samples' height maps: the planner imports no
+    simulator); ``ReliefShape.rms_m`` is the RMS relief the plan predicts the height error from."""
     out = {}
     for s in scene.samples:
         side = slot_placement(rig, int(s.slot))[1]
