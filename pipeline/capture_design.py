@@ -104,7 +104,7 @@ def plan_design_report(configurations, rig, reliefs: dict | None = None, names: 
     design, rec = capture_design([c.light_dir for c in configurations], [c.view_dir for c in configurations], rig,
                                  spacing, scale)
     photometric = rec.pop("photometric")
-    photometric["passing_ids"] = [int(configurations[k].id) for k in photometric.pop("passing_indices")]
+    photometric["passing_ids"] = sorted(int(configurations[k].id) for k in photometric.pop("passing_indices"))
     reliability = None if reliefs is None else reliability_report([c.view_dir for c in configurations], reliefs,
                                                                    spacing, names, design, shapes, normal_weights)
     return reliability, photometric, rec

@@ -154,7 +154,8 @@ def test_a_shallow_sample_is_refined_as_far_as_its_gloss_gate_lets_it():
     assert deep["predicted_reliable_min_elevation_deg_gated"] is None and deep["configurations_below_gated"] is None
     # the warning counts the views predicted over half a texel at either end (the 15 deg view at the gated end only)
     assert shallow["configurations_below"] == 0 and shallow["configurations_below_gated"] == 1
-    assert "(1 if its gloss gates the shading out" in shallow["warning"]
+    assert shallow["warning"].startswith("slot 0: none of 3 configurations is predicted to register over 0.5 texel, "
+                                         "1 if its gloss gates the shading out (reliable down to")
     assert shallow["prediction_spread_deg"] == rel.PREDICTION_SPREAD_DEG["shallow refined"]
 
 

@@ -439,13 +439,17 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
             rec.update(predicted_reliable_min_elevation_deg_gated=e_g, configurations_below_gated=below_gated)
         e_gated = rec["predicted_reliable_min_elevation_deg_gated"]
         if below or below_gated:
-            hi = float(el[failing].max()) if below else None
-            rec["warning"] = (f"{name}: {below} of {len(el)} configurations ({rec['fraction_below']:.0%}) are predicted "
-                              f"to register over {REGISTRATION_BOUND_TEXEL} texel"
-                              + (f" (views from {hi:.0f} deg down; reliable down to {e_min:.0f} deg)" if below else "")
-                              + (f" ({below_gated} if its gloss gates the shading out: reliable down to "
-                                 f"{e_gated:.0f} deg) " if e_gated is not None else " ")
-                              + f"(relief {rec['relief_rms_mm']:.3f} mm RMS)")
+            gated_part = (f"{below_gated} if its gloss gates the shading out (reliable down to {e_gated:.0f} deg)"
+                          if e_gated is not None else None)
+            if below:
+                hi = float(el[failing].max())
+                head = (f"{below} of {len(el)} configurations ({rec['fraction_below']:.0%}) are predicted to register "
+                        f"over {REGISTRATION_BOUND_TEXEL} texel (views from {hi:.0f} deg down; reliable down to "
+                        f"{e_min:.0f} deg)" + (f"; {gated_part}" if gated_part else ""))
+            else:
+                head = (f"none of {len(el)} configurations is predicted to register over {REGISTRATION_BOUND_TEXEL} "
+                        f"texel, {gated_part}")
+            rec["warning"] = f"{name}: {head} (relief {rec['relief_rms_mm']:.3f} mm RMS)"
         if h > HEIGHT_BOUND_TEXEL:
             why = "; ".join(design.why_not) or "the refined error of this relief"
             rec["height_warning"] = (f"{name}: height error predicted {h:.2f} texel RMS, over {HEIGHT_BOUND_TEXEL} "
