@@ -350,7 +350,8 @@ def stage_plan(s: Settings):
     inputs = {"rig_sha256": rig.sha256, "budget_hours": rig.protocol.budget_hours, "pattern": s.pattern,
               "options": opts, "scene_sha256": load_scene(s.scene).sha256,
               "directions_sha256": _file_sha(s.directions) if s.directions else None,
-              "software": _software_sha("twin/planner")}  # a changed reliability model redoes the plan
+              # a changed reliability model or pipeline rule (pipeline.capture_design) redoes the plan
+              "software": [_software_sha("twin/planner"), _pipeline_sha()]}
 
     def work(d):
         res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
