@@ -17,6 +17,7 @@ directions and the rig's camera:
 """
 from __future__ import annotations
 
+from pipeline.btf_io import MANIFEST, read_manifest
 from pipeline.mvs_refine import MVS_MIN_PX_PER_TEXEL, stereo_px_per_texel
 from pipeline.photometric import PS_DEFAULTS, light_spread, select_observations
 from twin.errors import RigTwinError
@@ -68,8 +69,6 @@ def pilot_normal_weights(btf_dir, rig) -> tuple:
     ``rigtwin plan --pilot``); its windows are the physical description's slots in order
     (pipeline.grid.holder_grid). Errors name the file and what is missing: no finished manifest,
     no refinement, a refinement that did not run."""
-    from pipeline.btf_io import MANIFEST, read_manifest
-
     path = f"{btf_dir}/{MANIFEST}"
     ref = (read_manifest(btf_dir).get("heightfield") or {}).get("refine")
     if not ref:
