@@ -41,6 +41,9 @@ def add_parser(sub, name):
     p.add_argument("--scheduler", help="dask.distributed scheduler for rendering and processing, tcp://HOST:8786")
     p.add_argument("--error-budget", metavar="DIR", help="a `rigtwin study budget` output folder of the same scene: "
                    "its rows in the report (which imperfection to fix first)")
+    p.add_argument("--pilot", metavar="BTF_DIR", help="a processed pilot of the protocol's configurations passing the "
+                   "photometric rules (as rigtwin plan --pilot): a shallow sample's reliable elevation by its gloss gate's "
+                   "outcome, not both ends")
     p.add_argument("--seed", type=nonnegative_int, help="seed of every random stream (default 0)")
     p.add_argument("--no-progress", action="store_true")
 
@@ -76,7 +79,7 @@ def run(args) -> int:
     s = Settings(rig=str(Path(args.rig).resolve()), scene=str(Path(args.scene).resolve()), pattern=args.pattern,
                  preset=preset, out=Path(args.out), directions=args.directions, n_views=args.n_views,
                  n_lights=args.n_lights, grid_n=args.grid_n, budget_hours=args.budget_hours, scheduler=args.scheduler,
-                 thresholds=args.thresholds, error_budget=args.error_budget,
+                 thresholds=args.thresholds, error_budget=args.error_budget, pilot=args.pilot,
                  progress=not args.no_progress and sys.stderr.isatty(), log=log)
     summary, failures = validate(s)
     ev = summary["stages"]["evaluate"]["figures"]

@@ -276,3 +276,40 @@ def test_an_error_budget_is_checked_and_shown_in_the_report(tmp_path):
     (tmp_path / "b" / "budget.json").write_text(json.dumps(b))
     with pytest.raises(RigTwinError, match="made for the scene"):
         load_error_budget(tmp_path / "b", DEFAULT_SCENE)
+
+
+def test_validates_plan_stage_takes_a_pilot_and_redoes_the_plan_when_it_changes(tmp_path):
+    """--pilot: the plan stage gives each shallow sample the end its pilot's gloss gate chose (no gated
+    end left), keys on the pilot's manifest (another pilot redoes the plan), and a bad pilot is refused
+    before any work."""
+    from pipeline.btf_io import FORMAT
+    from twin.simulator.scene import DEFAULT_SCENE
+    from workflow.validate import PRESETS, Settings, stage_plan
+
+    def pilot(weights):
+        d = tmp_path / "pilot"
+        d.mkdir(exist_ok=True)
+        (d / "manifest.json").write_text(json.dumps({"format": FORMAT, "grid": {}, "configurations": [],
+                                                     "heightfield": {"refine": {"windows": [{"normal_weight": w}
+                                                                                            for w in weights]}}}))
+        return str(d)
+
+    logs = []
+    base = dict(rig="rig_models/ucl_gonio/rig.yaml", scene=str(DEFAULT_SCENE), pattern="fibonacci",
+                preset=PRESETS["ci"], out=tmp_path / "v", n_views=8, n_lights=8, progress=False, log=logs.append)
+    a = stage_plan(Settings(**base))
+    rel_a = {r["name"]: r for r in json.loads((a.dir / "plan_details.json").read_text())["reliability"]}
+    assert rel_a["shantung"]["predicted_reliable_min_elevation_deg_gated"] is not None
+    assert any("a pilot of the" in m and "--pilot BTF_DIR" in m for m in logs)
+    b = stage_plan(Settings(**base, pilot=pilot([0.0, 1.0, 1.0, 1.0])))
+    assert not b.skipped  # the pilot is an input
+    rel_b = {r["name"]: r for r in json.loads((b.dir / "plan_details.json").read_text())["reliability"]}
+    assert all(r["predicted_reliable_min_elevation_deg_gated"] is None for r in rel_b.values())
+    assert rel_b["shantung"]["normal_weight"] == 0.0 and rel_b["shantung"]["predicted_reliable_min_elevation_deg"] == \
+        pytest.approx(rel_a["shantung"]["predicted_reliable_min_elevation_deg_gated"])
+    assert any("judged another design" in m for m in logs)  # the fake pilot names no configuration
+    assert stage_plan(Settings(**base, pilot=str(tmp_path / "pilot"))).skipped
+    c = stage_plan(Settings(**base, pilot=pilot([1.0, 1.0, 1.0, 1.0])))
+    assert not c.skipped
+    with pytest.raises(RigTwinError, match="no BTF manifest"):
+        stage_plan(Settings(**base, pilot=str(tmp_path / "nowhere")))

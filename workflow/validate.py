@@ -42,8 +42,8 @@ from firmware_bridge.executor import execute
 from pipeline.btf import dataset as btf_dataset
 from pipeline.btf.fit import fit_btf
 from pipeline.btf.render_model import load_render_model
-from pipeline.btf_io import read_manifest
-from pipeline.capture_design import plan_design_report
+from pipeline.btf_io import MANIFEST, read_manifest
+from pipeline.capture_design import pilot_normal_weights, plan_design_report
 from pipeline.evaluate import EVAL_KEYS, evaluate, write_eval
 from pipeline.grid import TexelGrid
 from pipeline.process import process
@@ -323,6 +323,9 @@ class Settings:
     thresholds: str | None = None
     error_budget: str | None = None
     """a `rigtwin study budget` output folder (its budget.json) shown in the report"""
+    pilot: str | None = None
+    """a processed pilot of the protocol's configurations passing the photometric rules (`rigtwin
+    plan --pilot`): its gloss gate's outcome gives each shallow sample one reliable elevation"""
     progress: bool = True
     log: object = field(default=print)
 
@@ -347,11 +350,13 @@ def _file_sha(path) -> str:
 def stage_plan(s: Settings):
     rig = s.protocol_rig()
     opts = s.pattern_options()
+    weights, pilot_ids = pilot_normal_weights(s.pilot, rig) if s.pilot else (None, None)  # refused before any work
     inputs = {"rig_sha256": rig.sha256, "budget_hours": rig.protocol.budget_hours, "pattern": s.pattern,
               "options": opts, "scene_sha256": load_scene(s.scene).sha256,
               "directions_sha256": _file_sha(s.directions) if s.directions else None,
               # a changed reliability model or pipeline rule (pipeline.capture_design) redoes the plan
-              "software": [_software_sha("twin/planner"), _pipeline_sha()]}
+              "software": [_software_sha("twin/planner"), _pipeline_sha()],
+              "pilot_manifest_sha256": _file_sha(Path(s.pilot) / MANIFEST) if s.pilot else None}
 
     def work(d):
         res = make_plan(rig, make_pattern(s.pattern, **opts), progress=s.progress)
@@ -359,10 +364,17 @@ def stage_plan(s: Settings):
         # what the process stage can do with the protocol on the rig's camera (scale 1), not the preset's
         reliability, photometric, design_rec = plan_design_report(
             [res.configurations[i] for i in res.order], rig, {k: v[1].rms_m for k, v in rel.items()},
-            {k: v[0] for k, v in rel.items()}, shapes={k: v[1] for k, v in rel.items()})
+            {k: v[0] for k, v in rel.items()}, shapes={k: v[1] for k, v in rel.items()}, normal_weights=weights)
         for w in [w for r in reliability for w in (r["warning"], r["height_warning"])] + [photometric["warning"]]:
             if w:
                 s.log(f"warning: {w}")
+        if pilot_ids is not None and sorted(pilot_ids) != photometric["passing_ids"]:
+            s.log(f"warning: pilot {s.pilot}: its refinement used configurations {','.join(map(str, pilot_ids))}, not "
+                  f"this protocol's {len(photometric['passing_ids'])} passing ones: its gloss gate judged another design")
+        elif pilot_ids is None and any(r["predicted_reliable_min_elevation_deg_gated"] is not None for r in reliability):
+            s.log(f"the gloss gate decides a shallow sample's reliable elevation: a pilot of the "
+                  f"{len(photometric['passing_ids'])} configurations passing the photometric rules (plan_details.json "
+                  "photometric.passing_ids), processed, gives it one (--pilot BTF_DIR)")
         plan, _ = write_plan(d, res, reliability=reliability, photometric=photometric, design=design_rec)
         return {"n_configurations": plan["n_configurations"]}
 
