@@ -21,22 +21,25 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from geometry_sessions import plan_key  # noqa: E402
+from geometry_holdout import photometric_record, session_design  # noqa: E402
 
-from pipeline.photometric import PS_DEFAULTS, select_observations  # noqa: E402
+from twin.planner.physical import DEFAULT_PHYSICAL, load_physical  # noqa: E402
+from twin.planner.rig import DEFAULT_RIG, load_rig  # noqa: E402
 
 
 def passing_ids(out: Path, rec: dict) -> list:
-    plan = json.loads((out / "_plans" / plan_key(rec["plan_args"]) / "plan.json").read_text())
-    byid = {c["id"]: c for c in plan["configurations"]}
-    cfgs = [byid[i] for i in rec["configuration_ids"]]
-    sel = select_observations([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], PS_DEFAULTS)
-    return sorted(int(cfgs[k]["id"]) for k in sel)
+    """The session's configurations passing the photometric rules, as `rigtwin plan` lists them."""
+    _design, design_rec, view_dirs = session_design(out, rec, load_rig(DEFAULT_RIG),
+                                                    load_physical(DEFAULT_PHYSICAL).texel_spacing)
+    ids = list(view_dirs)  # the session's configurations, in the order capture_design saw them
+    return sorted(ids[k] for k in design_rec["photometric"]["passing_indices"])
 
 
 def windows(manifest_path: Path) -> list:
-    ref = json.loads(manifest_path.read_text())["heightfield"].get("refine") or {}
-    return [(w.get("residual_rel_median"), w.get("normal_weight")) for w in ref.get("windows") or []]
+    """(residual, normal weight) per refined window (geometry_holdout.photometric_record)."""
+    man = json.loads(manifest_path.read_text())
+    n = len(((man.get("heightfield") or {}).get("refine") or {}).get("windows") or [])
+    return [(s["residual_rel"], s["normal_weight"]) for s in photometric_record(man, [str(i) for i in range(n)])["samples"]]
 
 
 def main(argv=None):

@@ -89,6 +89,28 @@ def pilot_normal_weights(btf_dir, rig) -> tuple:
     return out, [int(i) for i in ref.get("configurations") or []]
 
 
+PILOT_IDS_LISTED = 40  # more passing configurations than this: the ids are in plan_details.json only
+
+
+def pilot_notes(reliability, photometric: dict, pilot=None, pilot_ids=None) -> list:
+    """What `rigtwin plan` and `rigtwin validate` say of the gloss gate's pilot: [(is a warning,
+    line)]. With a pilot (``pilot`` its folder, ``pilot_ids`` the configurations its refinement
+    used, ``pilot_normal_weights``), a warning when they are not the design's passing ones; without
+    one, where a shallow sample has two ends, how to make one."""
+    ids = photometric["passing_ids"]
+    if pilot_ids is not None:
+        if sorted(pilot_ids) == sorted(ids):
+            return []
+        return [(True, f"pilot {pilot}: its refinement used configurations {','.join(map(str, pilot_ids))}, not this "
+                       f"design's {len(ids)} passing ones: its gloss gate judged another design")]
+    if not any(r.get("predicted_reliable_min_elevation_deg_gated") is not None for r in reliability or []):
+        return []
+    listed = ",".join(map(str, ids)) if len(ids) <= PILOT_IDS_LISTED else "in plan_details.json photometric.passing_ids"
+    return [(False, f"the gloss gate decides between a shallow sample's two ends: a pilot of the {len(ids)} "
+                    f"configurations passing the photometric rules (ids {listed}; a twin session: rigtwin simulate "
+                    "--configs those ids), processed, gives it one (--pilot BTF_DIR)")]
+
+
 def plan_design_report(configurations, rig, reliefs: dict | None = None, names: dict | None = None,
                        scale: float = 1.0, shapes: dict | None = None, normal_weights: dict | None = None) -> tuple:
     """What `rigtwin plan` and `rigtwin validate` report of a plan's design: (the per-slot

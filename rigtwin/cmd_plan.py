@@ -65,9 +65,6 @@ def add_parser(sub, name):
                                    "and take the samples' relief from its truth (--relief-mm overrides a slot)")
 
 
-PILOT_IDS_LISTED = 40  # more passing configurations than this: the ids are in plan_details.json only
-
-
 def run(args) -> int:
     t0 = time.perf_counter()
     if Path(args.out).exists() and not Path(args.out).is_dir():
@@ -88,7 +85,7 @@ def run(args) -> int:
     rig = calibration_overrides(rig, args.modeling_views, args.target_views, args.no_photon_transfer,
                                 args.no_calibration)
     reliefs = _reliefs(args, rig)  # checked before the planning, not after it
-    from pipeline.capture_design import pilot_normal_weights, plan_design_report  # lazy: the pipeline's rules
+    from pipeline.capture_design import pilot_normal_weights, pilot_notes, plan_design_report  # lazy: the pipeline's rules
 
     if args.pilot and not reliefs:
         raise RigTwinError("--pilot needs --scene or --relief-mm: the samples whose reliable elevation it decides")
@@ -141,16 +138,8 @@ def run(args) -> int:
         for w in (r["warning"], r["height_warning"]):
             if w:
                 print(f"warning: {w}", file=sys.stderr)
-    if any(r.get("predicted_reliable_min_elevation_deg_gated") is not None for r in reliability or []):
-        ids = photometric["passing_ids"]
-        listed = ",".join(map(str, ids)) if len(ids) <= PILOT_IDS_LISTED else "in plan_details.json photometric.passing_ids"
-        print(f"the gloss gate decides between the two ends: shoot the {len(ids)} configurations passing the "
-              f"photometric rules first (ids {listed}; a twin session: rigtwin simulate --configs those ids), "
-              "process them and plan again with --pilot BTF_DIR", file=sys.stderr)
-    if pilot_ids is not None and sorted(pilot_ids) != sorted(photometric["passing_ids"]):
-        print(f"warning: --pilot {args.pilot}: its refinement used configurations {','.join(map(str, pilot_ids))}, "
-              f"this plan's passing ones are {len(photometric['passing_ids'])} others: its gloss gate judged another "
-              "design", file=sys.stderr)
+    for warn, line in pilot_notes(reliability, photometric, args.pilot, pilot_ids):
+        print(("warning: " if warn else "") + line, file=sys.stderr)
     if photometric["warning"]:
         print(f"warning: {photometric['warning']}", file=sys.stderr)
     if args.scene:

@@ -43,7 +43,7 @@ from pipeline.btf import dataset as btf_dataset
 from pipeline.btf.fit import fit_btf
 from pipeline.btf.render_model import load_render_model
 from pipeline.btf_io import MANIFEST, read_manifest
-from pipeline.capture_design import pilot_normal_weights, plan_design_report
+from pipeline.capture_design import pilot_normal_weights, pilot_notes, plan_design_report
 from pipeline.evaluate import EVAL_KEYS, evaluate, write_eval
 from pipeline.grid import TexelGrid
 from pipeline.process import process
@@ -368,13 +368,8 @@ def stage_plan(s: Settings):
         for w in [w for r in reliability for w in (r["warning"], r["height_warning"])] + [photometric["warning"]]:
             if w:
                 s.log(f"warning: {w}")
-        if pilot_ids is not None and sorted(pilot_ids) != photometric["passing_ids"]:
-            s.log(f"warning: pilot {s.pilot}: its refinement used configurations {','.join(map(str, pilot_ids))}, not "
-                  f"this protocol's {len(photometric['passing_ids'])} passing ones: its gloss gate judged another design")
-        elif pilot_ids is None and any(r["predicted_reliable_min_elevation_deg_gated"] is not None for r in reliability):
-            s.log(f"the gloss gate decides a shallow sample's reliable elevation: a pilot of the "
-                  f"{len(photometric['passing_ids'])} configurations passing the photometric rules (plan_details.json "
-                  "photometric.passing_ids), processed, gives it one (--pilot BTF_DIR)")
+        for warn, line in pilot_notes(reliability, photometric, s.pilot, pilot_ids):
+            s.log(("warning: " if warn else "") + line)
         plan, _ = write_plan(d, res, reliability=reliability, photometric=photometric, design=design_rec)
         return {"n_configurations": plan["n_configurations"]}
 

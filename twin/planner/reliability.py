@@ -415,7 +415,7 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
         r_tex = reliefs[slot] / texel_spacing_m
         path = height_path(r_tex, design)
         w = (normal_weights or {}).get(slot) if path in SHALLOW_PATHS else None
-        h = predicted_height_error_texel(r_tex, design) if w is None else height_error_with(r_tex, design, k, w)
+        h = height_error_with(r_tex, design, k, 1.0 if w is None else w)  # no pilot: the matte end
         shape = (shapes or {}).get(slot)
         f = shape.factors(view_dirs) if shape is not None else None
         curve = shape.curve if shape is not None else None  # computed only where no view crosses
