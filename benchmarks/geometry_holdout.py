@@ -8,7 +8,9 @@ them:
 - per height path (twin.planner.reliability.height_path: which refinements the session's design
   allows, pipeline.capture_design, and whether the stereo keeps the relief) its fraction, the
   mean height error / relief of the samples that took it: HEIGHT_ERROR_FRACTION (kept, both
-  refinements), LOWRES_ERROR_FRACTION (kept, photometric under a pixel per texel),
+  refinements), LOWRES_ERROR_FRACTION (kept, photometric under a pixel per texel; with the
+  scene's height map, as `rigtwin plan --scene` has it, LOWRES_FORECAST_GAIN instead: the mean
+  height error / pipeline.height_forecast's figure for the session's design),
   STEREO_ERROR_FRACTION (kept, neither); a shallow sample without
   the photometric refinement keeps the plane (error = relief, nothing fitted);
 - SHALLOW_ERROR_FRACTION and LOWRES_SHALLOW_ERROR_FRACTION (a shallow sample refined as far as
@@ -43,6 +45,7 @@ import json
 import math
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -52,7 +55,7 @@ from geometry_sessions import plan_key  # noqa: E402
 from reliability_fit import (POSE_BAND_DEG, fit_registration, sample_records, scene_relief_texel,  # noqa: E402
                              scene_shapes)
 
-from pipeline.capture_design import capture_design  # noqa: E402
+from pipeline.capture_design import capture_design, height_forecasts  # noqa: E402
 from pipeline.evaluate import ELEVATION_BANDS_DEG  # noqa: E402
 from pipeline.photometric import PS_DEFAULTS  # noqa: E402
 from twin.planner import reliability as rel  # noqa: E402
@@ -92,7 +95,8 @@ def predict_reliable(s: dict, k: dict, design=FULL, normal_weight=1.0, height_er
     gloss gate lets a shallow sample's normals in, 1, matte, is the plan's prediction;
     ``height_err``: the measured one instead of the prediction); None where the fold has no
     constant for the sample's path."""
-    h = rel.height_error_with(s["relief"], design, k, normal_weight) if height_err is None else height_err
+    h = rel.height_error_with(s["relief"], design, k, normal_weight, s.get("forecast")) if height_err is None \
+        else height_err
     path = rel.height_path(s["relief"], design, k["RELIEF_KEPT_TEXEL"])
     if h is None:
         return None
@@ -125,6 +129,9 @@ def fit_constants(sessions: list, base: dict = FOLD_BASE) -> dict:
                 k[const] = float(np.mean(fs))
         else:
             k[const] = float(np.mean([s["height_err"] / s["relief"] for s in took]))
+        if path in rel.FORECAST_PATHS and any(s.get("forecast") for s in took):
+            k["LOWRES_FORECAST_GAIN"] = float(np.mean([s["height_err"] / s["forecast"] for s in took
+                                                       if s.get("forecast")]))
     k.update(fit_registration(samples, k, paths=paths))
     return k
 
@@ -154,7 +161,8 @@ def band_registration(samples, k: dict | None = None, use_measured_height=False,
     for lo, hi in zip(ELEVATION_BANDS_DEG[:-1], ELEVATION_BANDS_DEG[1:]):
         meas, pred = [], []
         for s in samples:
-            h = s["height_err"] if use_measured_height else (rel.height_error_with(s["relief"], design, k) if k else None)
+            h = s["height_err"] if use_measured_height else \
+                (rel.height_error_with(s["relief"], design, k, 1.0, s.get("forecast")) if k else None)
             for e, r, f in s["configs"]:
                 if r is not None and lo <= e < hi:
                     meas.append(r)
@@ -196,7 +204,9 @@ def loo(sessions: list, base: dict = FOLD_BASE, group=None, now: dict = CURRENT)
             pred_now = predict_reliable(s, now, design)
             rows.append({"name": s["name"], "relief": s["relief"], "height_err": s["height_err"],
                          "path": path,
-                         "height_err_predicted": rel.height_error_with(s["relief"], design, k),
+                         "height_err_predicted": rel.height_error_with(s["relief"], design, k, 1.0,
+                                                                       s.get("forecast")),
+                         "height_forecast": s.get("forecast"),
                          "height_ok": s["height_err"] < HEIGHT_BOUND_TEXEL,
                          "reliable_measured": s["reliable_measured"], "reliable_status": s["reliable_status"],
                          "view_min": s["view_min"], "view_max": s["view_max"],
@@ -245,15 +255,29 @@ def photometric_record(manifest: dict, names: list) -> dict:
     return out
 
 
+def session_configurations(out: Path, rec: dict) -> tuple:
+    """(the plan's configurations a session captured, as plan.json dicts; its image scale)."""
+    plan = json.loads((out / "_plans" / plan_key(rec["plan_args"]) / "plan.json").read_text())
+    byid = {c["id"]: c for c in plan["configurations"]}
+    a, _, b = str(rec["scale"]).partition("/")
+    return [byid[i] for i in rec["configuration_ids"]], (float(a) / float(b) if b else float(a))
+
+
+def session_forecasts(cfgs: list, scale: float, rig, spacing: float, design, shapes: dict) -> dict:
+    """{sample name: pipeline.height_forecast figure} where the design's path for it is a forecast
+    path, as `rigtwin plan --scene` computes it (pipeline.capture_design.height_forecasts)."""
+    names = list(shapes)
+    fc = height_forecasts([SimpleNamespace(light_dir=c["light_dir"], view_dir=c["view_dir"]) for c in cfgs], rig,
+                          {i: shapes[n].rms_m for i, n in enumerate(names)}, spacing, design,
+                          {i: shapes[n] for i, n in enumerate(names)}, scale)
+    return {names[i]: v for i, v in fc.items()}
+
+
 def session_design(out: Path, rec: dict, rig, spacing: float) -> tuple:
     """(Design, record, {configuration id: view_dir}) of a session from its plan's directions of
     the configurations it captured and its scale (pipeline.capture_design: what `rigtwin plan
     --capture-scale` would say)."""
-    plan = json.loads((out / "_plans" / plan_key(rec["plan_args"]) / "plan.json").read_text())
-    byid = {c["id"]: c for c in plan["configurations"]}
-    cfgs = [byid[i] for i in rec["configuration_ids"]]
-    a, _, b = str(rec["scale"]).partition("/")
-    scale = float(a) / float(b) if b else float(a)
+    cfgs, scale = session_configurations(out, rec)
     design, design_rec = capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], rig, spacing,
                                         scale)
     return design, design_rec, {c["id"]: c["view_dir"] for c in cfgs}
@@ -276,8 +300,10 @@ def load(out: Path, names=None) -> list:
         ev = json.loads(ev_path.read_text())
         design, design_rec, view_dirs = session_design(out, rec, rig, spacing)
         samples = sample_records(ev, relief, shapes, view_dirs)
+        forecasts = session_forecasts(*session_configurations(out, rec), rig, spacing, design, shapes)
         for smp in samples:
             smp["curve"] = [list(map(float, x)) for x in shapes[smp["name"]].curve()]
+            smp["forecast"] = forecasts.get(smp["name"])
         man_path = out / rec["manifest"]
         photo = photometric_record(json.loads(man_path.read_text()), [s["name"] for s in samples]) \
             if man_path.exists() else None

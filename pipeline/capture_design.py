@@ -17,12 +17,17 @@ directions and the rig's camera:
 """
 from __future__ import annotations
 
+import numpy as np
+
+from pipeline.blur import image_blur_var_px
 from pipeline.btf_io import MANIFEST, read_manifest
+from pipeline.height_forecast import forecast_height_error, image_blur_texel2
 from pipeline.mvs_refine import MVS_MIN_PX_PER_TEXEL, stereo_px_per_texel
 from pipeline.photometric import PS_DEFAULTS, light_spread, select_observations
 from twin.errors import RigTwinError
 from twin.planner.physical import load_physical, physical_beside_or_default
-from twin.planner.reliability import Design, photometric_check, reliability_report
+from pipeline.process_options import ProcessOptions
+from twin.planner.reliability import FORECAST_PATHS, Design, height_path, photometric_check, reliability_report
 
 PS_RULES = (f"view >= {PS_DEFAULTS['min_view_elevation_deg']:g} deg, light >= {PS_DEFAULTS['min_light_elevation_deg']:g} "
             f"deg, half vector outside {PS_DEFAULTS['specular_cone_deg']:g} deg of the zenith")
@@ -126,6 +131,39 @@ def plan_design_report(configurations, rig, reliefs: dict | None = None, names: 
                                  spacing, scale)
     photometric = rec.pop("photometric")
     photometric["passing_ids"] = sorted(int(configurations[k].id) for k in photometric.pop("passing_indices"))
+    forecasts = height_forecasts(configurations, rig, reliefs, spacing, design, shapes, scale)
     reliability = None if reliefs is None else reliability_report([c.view_dir for c in configurations], reliefs,
-                                                                   spacing, names, design, shapes, normal_weights)
+                                                                   spacing, names, design, shapes, normal_weights,
+                                                                   forecasts)
     return reliability, photometric, rec
+
+
+def height_forecasts(configurations, rig, reliefs: dict | None, spacing: float, design, shapes: dict | None,
+                     scale: float = 1.0, demosaic: str = ProcessOptions.demosaic,
+                     lam: float = ProcessOptions.height_refine_lambda) -> dict:
+    """{slot: pipeline.height_forecast.forecast_height_error} for each slot of ``reliefs`` whose
+    path on ``design`` is one of twin.planner.reliability.FORECAST_PATHS and whose height map
+    ``shapes`` has: the design's configurations through the process stage's photometric steps at
+    the rig camera's blur at image ``scale`` (the process defaults' demosaicing and lambda)."""
+    out = {}
+    for slot, shape in (shapes or {}).items():
+        if reliefs is None or slot not in reliefs or height_path(reliefs[slot] / spacing, design) not in FORECAST_PATHS:
+            continue
+        px = nominal_px_per_texel(rig, spacing, scale)
+        blur = image_blur_texel2(image_blur_var_px(rig.camera, max(1, int(round(rig.camera.width_px * scale))),
+                                                   demosaic), px)
+        h = resample_to_texels(shape.height_m, shape.pixel_m, spacing)
+        f = forecast_height_error(h, [c.light_dir for c in configurations], [c.view_dir for c in configurations],
+                                  blur, lam)
+        if f is not None:
+            out[slot] = f
+    return out
+
+
+def resample_to_texels(height_m, pixel_m: float, spacing: float):
+    """A height map (m, ``pixel_m`` per pixel) in texel units on the texel grid of ``spacing``."""
+    from scipy.ndimage import zoom
+
+    h = np.asarray(height_m, float) / spacing
+    r = pixel_m / spacing
+    return h if abs(r - 1.0) < 1e-9 else zoom(h, r, order=1)

@@ -71,7 +71,8 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 #   - 'photometric, low resolution' and 'shallow, low resolution' (1/8: the stereo's images have
 #     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel): the
 #     corduroy 0.350-0.460 texel on six sessions (0.47-0.62 of its relief: no design covariate
-#     tried, passing count or the lights' spread, predicts it better than the mean);
+#     tried, passing count or the lights' spread, predicts it better than the mean; with the
+#     sample's map the plan forecasts it instead, LOWRES_FORECAST_GAIN below);
 #   - 'stereo' (kept, neither refinement: fibonacci 6x6 and grid 3x3 at 1/8): 0.673, 0.671 texel;
 #   - 'plane' (shallow, no photometric refinement): the relief itself, not fitted.
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
@@ -81,6 +82,15 @@ POSE_FLOOR_TEXEL = 0.024         # (fit 0.024 [0.018, 0.027])
 STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900 [0.899, 0.901])
 LOWRES_ERROR_FRACTION = 0.53     # kept, photometric under a pixel per texel (fit 0.530 [0.513, 0.543])
 LOWRES_SHALLOW_ERROR_FRACTION = 0.72  # shallow, photometric under a pixel per texel (fit 0.724 [0.687, 0.737])
+# ... where the plan has the sample's height map (`rigtwin plan --scene`): the kept relief's error on the
+# 'photometric, low resolution' path is this gain times pipeline.height_forecast.forecast_height_error,
+# the process stage's own photometric steps on Lambertian textures of the map rectified at the plane
+# (each view's parallax, the lights' shadows, the blur) from the design's passing configurations: the
+# design, not the relief alone, sets it (the corduroy 0.350 / 0.348 texel on thesis24r_e8_s8's design
+# rendered with two seeds, 0.460 on thesis30r_e8_s4's). The renders carry more (sheen, noise, the
+# real resampling) than the forecast: the gain, fitted on the six 1/8 sessions (fit 1.117 [1.097, 1.134];
+# held out, their height predicted to 5.9 % RMS, -9 % to +10 %; the fraction's 11.8 %, -17 % to +16 %).
+LOWRES_FORECAST_GAIN = 1.12
 # kept, the multi-view refinement alone (no design of the set): its 1.31 px per texel measurement on
 # the corduroy before the photometric refinement existed (pipeline.mvs_refine: 0.469 of 0.747 texel)
 MULTIVIEW_ERROR_FRACTION = 0.63
@@ -105,6 +115,8 @@ FULLY_REFINED_PATHS = ("refined", "multi-view")
 # gate's outcome): the 90th percentile, deg. Where no held-out sample took a path, None.
 PREDICTION_SPREAD_DEG = {"refined": 2.4, "multi-view": None, "photometric, low resolution": 4.7, "stereo": 1.3,
                          "shallow refined": 2.0, "shallow, low resolution": 2.5, "plane": 0.7}
+# ... on FORECAST_PATHS where the height forecast replaced the fraction (its held-out gaps)
+PREDICTION_SPREAD_FORECAST_DEG = 3.3
 # each path's constant (None: the plane, whose error is the relief itself)
 PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
                  "photometric, low resolution": "LOWRES_ERROR_FRACTION", "stereo": "STEREO_ERROR_FRACTION",
@@ -112,7 +124,8 @@ PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ER
                  "shallow, low resolution": "LOWRES_SHALLOW_ERROR_FRACTION", "plane": None}
 CONSTANT_NAMES = ("RELIEF_KEPT_TEXEL", "HEIGHT_ERROR_FRACTION", "MULTIVIEW_ERROR_FRACTION", "LOWRES_ERROR_FRACTION",
                   "STEREO_ERROR_FRACTION", "SHALLOW_ERROR_FRACTION", "LOWRES_SHALLOW_ERROR_FRACTION",
-                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_REFINED", "POSE_FLOOR_TEXEL")
+                  "REGISTRATION_GAIN", "REGISTRATION_GAIN_REFINED", "POSE_FLOOR_TEXEL", "LOWRES_FORECAST_GAIN")
+FORECAST_PATHS = ("photometric, low resolution",)  # where a forecast (a height map) replaces the fraction
 
 
 def constants() -> dict:
@@ -155,16 +168,24 @@ def height_path(relief_rms_texel: float, design: Design = FULL_DESIGN, relief_ke
 SHALLOW_PATHS = ("shallow refined", "shallow, low resolution")  # refined as far as the gloss gate lets them
 
 
-def height_error_with(relief_rms_texel: float, design: Design, k: dict, normal_weight: float = 1.0) -> float | None:
+def height_error_with(relief_rms_texel: float, design: Design, k: dict, normal_weight: float = 1.0,
+                      forecast_texel: float | None = None) -> float | None:
     """The height error (texel RMS) with the constants ``k`` (names of CONSTANT_NAMES); None where
     the path's constant is None (a fit that saw no sample take it). ``normal_weight``: how far
     the gloss gate lets a shallow sample's normals in (1: matte, 0: gated, the plane; a relief
-    the stereo kept is fused at full weight whatever its residual)."""
+    the stereo kept is fused at full weight whatever its residual). ``forecast_texel``: the
+    sample's pipeline.height_forecast figure on the design; on FORECAST_PATHS it replaces the
+    path's fraction (LOWRES_FORECAST_GAIN times it)."""
     if not (math.isfinite(relief_rms_texel) and relief_rms_texel >= 0):
         raise RigTwinError(f"relief must be a finite number >= 0 texel, got {relief_rms_texel}")
     if not 0.0 <= normal_weight <= 1.0:
         raise RigTwinError(f"normal weight must be in [0, 1], got {normal_weight}")
     path = height_path(relief_rms_texel, design, k["RELIEF_KEPT_TEXEL"])
+    if forecast_texel is not None and path in FORECAST_PATHS:
+        if not (math.isfinite(forecast_texel) and forecast_texel >= 0):
+            raise RigTwinError(f"height forecast must be a finite number >= 0 texel, got {forecast_texel}")
+        g = k.get("LOWRES_FORECAST_GAIN")
+        return None if g is None else g * float(forecast_texel)
     name = PATH_CONSTANT[path]
     if name is None:
         return float(relief_rms_texel)  # the stereo's plane: its error is the relief itself
@@ -397,7 +418,7 @@ def reliable_on_views(elevation_deg, height_err_texel: float, k: dict, path: str
 
 def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: dict | None = None,
                        design: Design = FULL_DESIGN, shapes: dict | None = None,
-                       normal_weights: dict | None = None) -> list:
+                       normal_weights: dict | None = None, forecasts: dict | None = None) -> list:
     """Per slot of ``reliefs`` ({slot: metres}): the predicted height error (and the process
     stage's path to it on ``design``), each configuration's registration (view directions, world
     frame; ``shapes`` {slot: ReliefShape}: the sample's height map, for the share of the error each
@@ -405,7 +426,9 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
     on them (``reliable_on_views``), how many configurations are predicted over half a texel, with
     a one-line warning when any is, and another when the height error is predicted over
     HEIGHT_BOUND_TEXEL. A shallow sample has two ends (its gloss gate lets its normals in, or not)
-    unless ``normal_weights`` {slot: w} gives the gate's outcome (a pilot's): then one."""
+    unless ``normal_weights`` {slot: w} gives the gate's outcome (a pilot's): then one.
+    ``forecasts`` {slot: texel}: pipeline.height_forecast's figure where the sample's path is one of
+    FORECAST_PATHS and its map is known (``height_error_with``)."""
     if not texel_spacing_m > 0:
         raise RigTwinError(f"texel spacing must be > 0 m, got {texel_spacing_m}")
     el = np.degrees(np.arcsin(np.clip([np.asarray(v, float)[2] for v in view_dirs], -1, 1)))
@@ -415,7 +438,8 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
         r_tex = reliefs[slot] / texel_spacing_m
         path = height_path(r_tex, design)
         w = (normal_weights or {}).get(slot) if path in SHALLOW_PATHS else None
-        h = height_error_with(r_tex, design, k, 1.0 if w is None else w)  # no pilot: the matte end
+        fc = (forecasts or {}).get(slot) if path in FORECAST_PATHS else None
+        h = height_error_with(r_tex, design, k, 1.0 if w is None else w, fc)  # no pilot: the matte end
         shape = (shapes or {}).get(slot)
         f = shape.factors(view_dirs) if shape is not None else None
         curve = shape.curve if shape is not None else None  # computed only where no view crosses
@@ -431,7 +455,9 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
                "fraction_below": below / len(el) if len(el) else 0.0, "warning": None, "height_warning": None,
                # the other end for a shallow sample: its gloss gates the shading out, its heights stay the plane
                "predicted_reliable_min_elevation_deg_gated": None, "configurations_below_gated": None,
-               "prediction_spread_deg": PREDICTION_SPREAD_DEG.get(path), "normal_weight": w}
+               "prediction_spread_deg": PREDICTION_SPREAD_DEG.get(path) if fc is None else PREDICTION_SPREAD_FORECAST_DEG,
+               "normal_weight": w,
+               "height_forecast_texel": fc}
         below_gated = below
         if path in SHALLOW_PATHS and w is None:
             e_g, _st, reg_g, _ = reliable_on_views(el, r_tex, k, "plane", f, curve)
