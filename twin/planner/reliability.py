@@ -479,7 +479,8 @@ def reliability_report(view_dirs, reliefs: dict, texel_spacing_m: float, names: 
         if h > HEIGHT_BOUND_TEXEL:
             why = "; ".join(design.why_not) or "the refined error of this relief"
             rec["height_warning"] = (f"{name}: height error predicted {h:.2f} texel RMS, over {HEIGHT_BOUND_TEXEL} "
-                                     f"(relief {r_tex:.2f} texel, {rec['height_path']}): {why}")
+                                     f"(relief {r_tex:.2f} texel, {rec['height_path']}"
+                                     + (", forecast on its height map" if fc is not None else "") + f"): {why}")
         out.append(rec)
     return out
 
