@@ -31,7 +31,8 @@ import math
 import numpy as np
 
 from pipeline.blur import BILINEAR_VAR_PX2, deblur_gaussian
-from pipeline.photometric import PS_DEFAULTS, fuse_nehab_2005, select_observations, slopes_from_normals, woodham_1980_robust
+from pipeline.photometric import (PS_DEFAULTS, fuse_nehab_2005, refinement_observations, slopes_from_normals,
+                                  woodham_1980_robust)
 from twin.errors import RigTwinError
 from twin.visibility import visible_from
 
@@ -142,15 +143,16 @@ def forecast_height_error(height, light_dirs, view_dirs, blur_var_texel2: float,
                           options: dict | None = None) -> float | None:
     """RMS (texel) of the heights the photometric refinement would make of ``height`` (a sample's
     map, texel units) from the configurations (``light_dirs``, ``view_dirs``, holder frame) that
-    pass its rules, fused with the plane at ``lam`` (the process stage's height_refine_lambda)
-    against the map; None when fewer than PS_DEFAULTS["min_observations"] pass."""
+    pass its rules (at most the refinement's MAX_OBSERVATIONS, picked as it picks them), fused
+    with the plane at ``lam`` (the process stage's height_refine_lambda) against the map; None
+    when fewer than PS_DEFAULTS["min_observations"] pass."""
     opts = dict(PS_DEFAULTS, **(options or {}))
     h = np.asarray(height, float)
     if h.ndim != 2 or min(h.shape) < 4 or not np.isfinite(h).all():
         raise RigTwinError(f"height forecast: expected a finite 2-D height map of at least 4 x 4, got {h.shape}")
     L = [np.asarray(x, float) for x in light_dirs]
     V = [np.asarray(x, float) for x in view_dirs]
-    sel = select_observations(L, V, opts)
+    sel = refinement_observations(L, V, opts)
     if sel.size < opts["min_observations"]:
         return None
     Ls, Vs = [L[k] for k in sel], [V[k] for k in sel]

@@ -307,8 +307,21 @@ def fuse_nehab_2005(h_stereo, p, q, ok, lam=0.05, smooth=1e-3):
     return spsolve(M, r).reshape(ny, nx)
 
 
-def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observations=200, blur=None, rig=None,
-                      relief_kept=None, **options):
+MAX_OBSERVATIONS = 200  # refine_btf_height's default: the configurations its fit takes at most
+
+
+def refinement_observations(light_dirs, view_dirs, opts, max_observations=MAX_OBSERVATIONS) -> np.ndarray:
+    """The indices the photometric refinement fits: those passing ``select_observations``, at most
+    ``max_observations`` of them spread over the light directions by farthest-point sampling."""
+    sel = select_observations(light_dirs, view_dirs, opts)
+    if sel.size > max_observations:
+        L = np.array([light_dirs[k] for k in sel], float)
+        sel = np.sort(sel[np.asarray(farthest_point_order(L, max_observations, 0))])
+    return sel
+
+
+def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observations=MAX_OBSERVATIONS, blur=None,
+                      rig=None, relief_kept=None, **options):
     """Heights of every sample window of ``grid`` refined by the BTF's own textures: robust
     photometric stereo (``woodham_1980_robust``) on the configurations that pass its rules (at
     most ``max_observations``, spread over the light directions by farthest-point sampling: grey
@@ -341,9 +354,7 @@ def refine_btf_height(btf_dir, manifest, height, grid, *, lam=0.05, max_observat
     recs = [r for r in manifest["configurations"] if r.get("name")]
     L = [np.asarray(r["light_dir"], float) for r in recs]
     V = [np.asarray(r["view_dir"], float) for r in recs]
-    sel = select_observations(L, V, opts) if recs else np.zeros(0, int)
-    if sel.size > max_observations:
-        sel = np.sort(sel[np.asarray(farthest_point_order(np.array([L[k] for k in sel]), max_observations, 0))])
+    sel = refinement_observations(L, V, opts, max_observations) if recs else np.zeros(0, int)
     out = np.array(height, np.float32, copy=True)
     r_mid, r_f = opts["max_residual_rel"], opts["residual_band_factor"]
     info = {"method": "woodham_1980_robust + fuse_nehab_2005", "lambda": lam, "options": opts,
