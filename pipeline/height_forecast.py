@@ -34,20 +34,9 @@ from pipeline.blur import BILINEAR_VAR_PX2, deblur_gaussian
 from pipeline.photometric import (PS_DEFAULTS, fuse_nehab_2005, refinement_observations, slopes_from_normals,
                                   woodham_1980_robust)
 from twin.errors import RigTwinError
-from twin.visibility import visible_from
+from twin.visibility import MapGrid, visible_from
 
 PARALLAX_STEP_TEXEL = 0.25  # the ray march's step along a view's azimuth (texel)
-
-
-class _Grid:  # twin.visibility's grid of a map in texel units (x, y from 0)
-    spacing = 1.0
-    x0 = y0 = 0.0
-
-    def __init__(self, shape):
-        self.ny, self.nx = shape
-
-    def xy(self):
-        return np.meshgrid(np.arange(self.nx, dtype=float), np.arange(self.ny, dtype=float))
 
 
 def _unit(v) -> np.ndarray:
@@ -119,7 +108,7 @@ def shaded_textures(height, light_dirs, view_dirs, blur_var_texel2: float) -> np
     gy, gx = np.gradient(h)
     n = np.stack([-gx, -gy, np.ones_like(h)], -1)
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    grid = _Grid(h.shape)
+    grid = MapGrid(1.0, h.shape[1], h.shape[0])  # texel units
     centre = np.array([h.shape[1] / 2, h.shape[0] / 2, 0.0])
     far = 1e3 * max(h.shape)
     out = np.empty((len(light_dirs),) + h.shape, np.float32)

@@ -2,10 +2,26 @@
 ray over the height map. Used by the evaluation to leave out texels that the camera cannot see
 or the light does not reach (the local-reflection truth has neither masking nor shadows), and by
 the plan's reliability model (twin.planner.reliability.ReliefShape) on a sample's height map.
-``grid``: anything with x0, y0, spacing (m), nx, ny and xy() (pipeline.grid.TexelGrid)."""
+``grid``: anything with x0, y0, spacing (m), nx, ny and xy() (pipeline.grid.TexelGrid, MapGrid)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+@dataclass
+class MapGrid:
+    """A height map's texel grid (``spacing`` per texel, x and y from 0), for a map without a
+    pipeline.grid.TexelGrid: the plan's sample maps, the height forecast's."""
+    spacing: float
+    nx: int
+    ny: int
+    x0: float = 0.0
+    y0: float = 0.0
+
+    def xy(self):
+        return np.meshgrid(np.arange(self.nx) * self.spacing, np.arange(self.ny) * self.spacing)
 
 
 def visible_from(height, grid, point, max_steps: int = 400, eps_texel: float = 0.05) -> np.ndarray:

@@ -52,7 +52,7 @@ import numpy as np
 
 from twin.errors import RigTwinError
 from twin.planner.physical import extract_slices, slot_placement
-from twin.visibility import visible_from
+from twin.visibility import MapGrid, visible_from
 
 REGISTRATION_BOUND_TEXEL = 0.5   # the bound: half a texel
 # Each height path's fraction of the relief, and the registration's gains and floor, fitted on the
@@ -319,18 +319,6 @@ def relief_shapes_from_scene(scene, rig) -> dict:
     return out
 
 
-@dataclass
-class _MapGrid:  # the height map's texel grid for twin.visibility (x, y from 0)
-    spacing: float
-    nx: int
-    ny: int
-    x0: float = 0.0
-    y0: float = 0.0
-
-    def xy(self):
-        return np.meshgrid(np.arange(self.nx) * self.spacing, np.arange(self.ny) * self.spacing)
-
-
 CURVE_ELEVATIONS_DEG = (2.0, 4.0, 6.0, 8.0, 11.0, 14.0, 18.0, 22.0, 27.0, 33.0, 40.0, 50.0, 65.0, 90.0)
 CURVE_AZIMUTHS = 8  # azimuths the any-azimuth curve averages F over
 
@@ -349,7 +337,7 @@ class ReliefShape:
         self.height_m, self.pixel_m = h, float(pixel_m)
         self.rms_m = float(np.std(h))
         self._tex = h / self.pixel_m  # the march's heights: the holder plane, z = 0, around the map (as evaluate)
-        self._grid = _MapGrid(self.pixel_m, h.shape[1], h.shape[0])
+        self._grid = MapGrid(self.pixel_m, h.shape[1], h.shape[0])
         self._dev2 = ((h - h.mean()) / self.pixel_m) ** 2
         self._cache = {}
         self._curve = None
