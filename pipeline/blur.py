@@ -105,15 +105,30 @@ def deblur_gaussian(a, cov, max_gain: float) -> np.ndarray:
         raise RigTwinError(f"deblur_gaussian: expected a finite 2-D map, got shape {a.shape}")
     if max_gain < 1:
         raise RigTwinError(f"deblur_gaussian: max_gain must be >= 1, got {max_gain}")
+    eps = 1.0 / (4.0 * max_gain ** 2)
+    return _gaussian_filter(a, cov, lambda H: H * (1 + eps) / (H ** 2 + eps), "deblur_gaussian")
+
+
+def blur_gaussian(a, cov) -> np.ndarray:
+    """``a`` (ny, nx; finite) blurred by the Gaussian of covariance ``cov`` (2 x 2, texel^2, axes
+    columns, rows), reflect-padded as ``deblur_gaussian`` (pipeline.height_forecast's textures)."""
+    a = np.asarray(a, float)
+    if a.ndim != 2 or not np.all(np.isfinite(a)):
+        raise RigTwinError(f"blur_gaussian: expected a finite 2-D map, got shape {a.shape}")
+    return _gaussian_filter(a, cov, lambda H: H, "blur_gaussian")
+
+
+def _gaussian_filter(a, cov, gain, what: str) -> np.ndarray:
+    """``a`` filtered by ``gain``(H) in frequency, H = exp(-2 pi^2 f^T cov f), reflect-padded by half
+    the map on each side."""
     C = np.asarray(cov, float)
     ny, nx = a.shape
     if min(ny, nx) < 2:
-        raise RigTwinError(f"deblur_gaussian: the map must be at least 2 x 2, got {a.shape}")
+        raise RigTwinError(f"{what}: the map must be at least 2 x 2, got {a.shape}")
     py, px = ny // 2, nx // 2
     P = np.pad(a, ((py, py), (px, px)), mode="reflect")
     fy = np.fft.fftfreq(P.shape[0])[:, None]
     fx = np.fft.rfftfreq(P.shape[1])[None, :]
     H = np.exp(-2 * np.pi ** 2 * (C[0, 0] * fx ** 2 + 2 * C[0, 1] * fx * fy + C[1, 1] * fy ** 2))
-    eps = 1.0 / (4.0 * max_gain ** 2)
-    out = np.fft.irfft2(np.fft.rfft2(P) * H * (1 + eps) / (H ** 2 + eps), s=P.shape)
+    out = np.fft.irfft2(np.fft.rfft2(P) * gain(H), s=P.shape)
     return out[py:py + ny, px:px + nx]

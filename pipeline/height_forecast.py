@@ -30,7 +30,7 @@ import math
 
 import numpy as np
 
-from pipeline.blur import BILINEAR_VAR_PX2, deblur_gaussian
+from pipeline.blur import BILINEAR_VAR_PX2, blur_gaussian, deblur_gaussian
 from pipeline.photometric import (PS_DEFAULTS, fuse_nehab_2005, refinement_observations, slopes_from_normals,
                                   woodham_1980_robust)
 from twin.errors import RigTwinError
@@ -57,18 +57,6 @@ def view_blur_cov(view_dir, blur_var_texel2: float) -> np.ndarray:
         raise RigTwinError(f"height forecast: view {v.tolist()} does not look down on the sample")
     w = v[:2]
     return blur_var_texel2 * (np.eye(2) + np.outer(w, w) / v[2] ** 2)
-
-
-def _gaussian_blur(a, cov) -> np.ndarray:
-    """``a`` blurred by a Gaussian of covariance ``cov`` (texel^2, axes columns, rows), reflect-padded."""
-    ny, nx = a.shape
-    py, px = ny // 2, nx // 2
-    pad = np.pad(a, ((py, py), (px, px)), mode="reflect")
-    fy = np.fft.fftfreq(pad.shape[0])[:, None]
-    fx = np.fft.fftfreq(pad.shape[1])[None, :]
-    C = np.asarray(cov, float)
-    H = np.exp(-2 * np.pi ** 2 * (C[0, 0] * fx * fx + 2 * C[0, 1] * fx * fy + C[1, 1] * fy * fy))
-    return np.real(np.fft.ifft2(np.fft.fft2(pad) * H))[py:py + ny, px:px + nx]
 
 
 def seen_through(values, height, plane: float, view_dir, step=PARALLAX_STEP_TEXEL) -> np.ndarray:
@@ -115,7 +103,7 @@ def shaded_textures(height, light_dirs, view_dirs, blur_var_texel2: float) -> np
     for k, (ld, vd) in enumerate(zip(light_dirs, view_dirs)):
         lv = _unit(ld)
         shade = np.clip(n @ lv, 0.0, None) * visible_from(h, grid, centre + far * lv)
-        out[k] = _gaussian_blur(seen_through(shade, h, float(h.mean()), vd), view_blur_cov(vd, blur_var_texel2))
+        out[k] = blur_gaussian(seen_through(shade, h, float(h.mean()), vd), view_blur_cov(vd, blur_var_texel2))
     return out
 
 

@@ -121,3 +121,16 @@ def test_the_plan_forecasts_only_samples_on_the_low_resolution_path():
     # a map at half the texel spacing is resampled onto the texels first
     fine = rel.ReliefShape(np.repeat(np.repeat(h, 2, 0), 2, 1), spacing / 2)
     assert cd.resample_to_texels(fine.height_m, fine.pixel_m, spacing).shape == (48, 48)
+
+
+def test_blur_gaussian_spreads_a_point_by_its_covariance():
+    from pipeline.blur import blur_gaussian
+
+    a = np.zeros((64, 64))
+    a[32, 32] = 1.0
+    cov = np.array([[4.0, 1.0], [1.0, 2.0]])  # axes columns (x), rows (y)
+    b = blur_gaussian(a, cov)
+    yy, xx = np.mgrid[0:64, 0:64]
+    assert b.sum() == pytest.approx(1.0, abs=1e-6)  # the transfer at f = 0 is 1; its tails beyond the padding
+    m = np.array([(b * (xx - 32) ** 2).sum(), (b * (xx - 32) * (yy - 32)).sum(), (b * (yy - 32) ** 2).sum()])
+    assert m == pytest.approx([4.0, 1.0, 2.0], abs=0.02)  # the sampled Gaussian's moments
