@@ -24,9 +24,9 @@ from pipeline.btf_io import MANIFEST, read_manifest
 from pipeline.height_forecast import forecast_height_error, image_blur_texel2
 from pipeline.mvs_refine import MVS_MIN_PX_PER_TEXEL, stereo_px_per_texel
 from pipeline.photometric import PS_DEFAULTS, light_spread, select_observations
+from pipeline.process_options import ProcessOptions
 from twin.errors import RigTwinError
 from twin.planner.physical import load_physical, physical_beside_or_default
-from pipeline.process_options import ProcessOptions
 from twin.planner.reliability import FORECAST_PATHS, Design, height_path, photometric_check, reliability_report
 
 PS_RULES = (f"view >= {PS_DEFAULTS['min_view_elevation_deg']:g} deg, light >= {PS_DEFAULTS['min_light_elevation_deg']:g} "
@@ -146,12 +146,14 @@ def height_forecasts(configurations, rig, reliefs: dict | None, spacing: float, 
     ``shapes`` has: the design's configurations through the process stage's photometric steps at
     the rig camera's blur at image ``scale`` (the process defaults' demosaicing and lambda)."""
     out = {}
-    for slot, shape in (shapes or {}).items():
-        if reliefs is None or slot not in reliefs or height_path(reliefs[slot] / spacing, design) not in FORECAST_PATHS:
-            continue
-        px = nominal_px_per_texel(rig, spacing, scale)
-        blur = image_blur_texel2(image_blur_var_px(rig.camera, max(1, int(round(rig.camera.width_px * scale))),
-                                                   demosaic), px)
+    todo = [slot for slot in (shapes or {}) if reliefs is not None and slot in reliefs
+            and height_path(reliefs[slot] / spacing, design) in FORECAST_PATHS]
+    if not todo:
+        return out
+    blur = image_blur_texel2(image_blur_var_px(rig.camera, max(1, int(round(rig.camera.width_px * scale))), demosaic),
+                             nominal_px_per_texel(rig, spacing, scale))
+    for slot in todo:
+        shape = shapes[slot]
         h = resample_to_texels(shape.height_m, shape.pixel_m, spacing)
         f = forecast_height_error(h, [c.light_dir for c in configurations], [c.view_dir for c in configurations],
                                   blur, lam)
