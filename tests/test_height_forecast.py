@@ -96,6 +96,10 @@ def test_the_model_uses_the_forecast_on_the_low_resolution_path_only():
         rel.LOWRES_FORECAST_GAIN * 0.3)
     assert r["prediction_spread_deg"] == rel.PREDICTION_SPREAD_FORECAST_DEG
     assert "forecast on its height map" in r["height_warning"]  # 1.12 x 0.3 texel: over the 0.3 bound
+    from twin.planner.plan_report import reliability_html
+
+    assert "forecast on its height map" in reliability_html([r]) and "forecast" not in reliability_html(
+        [rel.reliability_report(views, {1: 0.75e-4}, 1e-4, {1: "corduroy"}, lowres)[0]])
     r0 = rel.reliability_report(views, {1: 0.75e-4}, 1e-4, {1: "corduroy"}, lowres)[0]
     assert "forecast" not in r0["height_warning"]
     assert r0["height_forecast_texel"] is None and r0["prediction_spread_deg"] == rel.PREDICTION_SPREAD_DEG[

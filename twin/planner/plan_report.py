@@ -283,7 +283,9 @@ def reliability_html(rel) -> str:
         return ""
     head = ("sample", "relief RMS (mm)", "heights (process stage)", "predicted height error (texel)",
             "reliable down to (deg)", "configurations predicted over half a texel")
-    rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}", escape(r.get("height_path", "refined")),
+    rows = (tr(escape(r["name"]), f"{r['relief_rms_mm']:.3f}",
+               escape(r.get("height_path", "refined")
+                      + (" (forecast on its height map)" if r.get("height_forecast_texel") is not None else "")),
                f"{r['predicted_height_error_texel']:.2f}",
                f"{r['predicted_reliable_min_elevation_deg']:.0f}"
                + (f" &plusmn; {r['prediction_spread_deg']:.0f}" if r.get("prediction_spread_deg") is not None else "")
