@@ -77,6 +77,21 @@ SESSIONS = [
      "subset": None, "scale": "1/8", "spp": 8, "seed": 12, "why": "fibonacci 9x5 (40 configurations, 6 pass) at 1/8"},
     {"name": "fib12x4_e8_s14", "plan": ["--pattern", "fibonacci", "--n-views", "12", "--n-lights", "4"],
      "subset": None, "scale": "1/8", "spp": 8, "seed": 14, "why": "fibonacci 12x4 (44 configurations, 11 pass) at 1/8"},
+    # fourth round: two 1/8 designs made after the height forecast (pipeline.height_forecast) was fixed
+    {"name": "thesis28r_e8_s19", "plan": ["--pattern", "thesis"], "subset": ("random", 28, 19),
+     "scale": "1/8", "spp": 8, "seed": 19, "why": "a random 28 of the thesis plan at 1/8 (6 pass)"},
+    {"name": "fib8x6_e8_s17", "plan": ["--pattern", "fibonacci", "--n-views", "8", "--n-lights", "6"],
+     "subset": None, "scale": "1/8", "spp": 8, "seed": 17, "why": "fibonacci 8x6 at 1/8"},
+]
+
+# the same designs as two 1/8 sessions above, rendered with another seed (--replicates, written to
+# out/geometry_replicates, outside the held-out set): is the corduroy's refined fraction at 1/8
+# (0.47 on thesis24r_e8_s8, 0.62 on thesis30r_e8_s4) the design's or its render noise's?
+REPLICATES = [
+    {"name": "thesis24r_e8_s8_r15", "plan": ["--pattern", "thesis"], "subset": ("random", 24, 8),
+     "scale": "1/8", "spp": 8, "seed": 15, "why": "thesis24r_e8_s8's configurations, render seed 15"},
+    {"name": "thesis30r_e8_s4_r16", "plan": ["--pattern", "thesis"], "subset": ("random", 30, 4),
+     "scale": "1/8", "spp": 8, "seed": 16, "why": "thesis30r_e8_s4's configurations, render seed 16"},
 ]
 
 
@@ -185,25 +200,28 @@ def run_session(s: dict, out: Path, log=print) -> dict:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default="out/geometry_holdout")
+    ap.add_argument("--out", default=None, help="default out/geometry_holdout (out/geometry_replicates with --replicates)")
+    ap.add_argument("--replicates", action="store_true",
+                    help="the REPLICATES (designs of the set with another render seed) instead of SESSIONS")
     ap.add_argument("--only", default="", help="comma-separated session names (default: all)")
     ap.add_argument("--list", action="store_true", help="print the designs and exit")
     a = ap.parse_args(argv)
-    out = Path(a.out)
+    sessions = REPLICATES if a.replicates else SESSIONS
+    out = Path(a.out or ("out/geometry_replicates" if a.replicates else "out/geometry_holdout"))
     if not out.is_absolute():
         out = ROOT / out
     if a.list:
-        for s in SESSIONS:
+        for s in sessions:
             print(s["name"], s["scale"], s["spp"], s["seed"], " ".join(s["plan"]), s["subset"])
         return 0
     only = [x for x in a.only.split(",") if x]
-    unknown = set(only) - {s["name"] for s in SESSIONS}
+    unknown = set(only) - {s["name"] for s in sessions}
     if unknown:
         raise SystemExit(f"unknown session(s): {sorted(unknown)}")
     out.mkdir(parents=True, exist_ok=True)
     index_path = out / "sessions.json"
     index = json.loads(index_path.read_text()) if index_path.exists() else {"scene": SCENE, "sessions": {}}
-    for s in SESSIONS:
+    for s in sessions:
         if only and s["name"] not in only:
             continue
         t0 = time.perf_counter()
@@ -219,7 +237,7 @@ def main(argv=None):
         rec["wall_s_stages"] = sum(v for k, v in rec["seconds"].items() if k != "plan")
         rec_path.write_text(json.dumps(rec, indent=1))
         index["sessions"][s["name"]] = rec
-        index["order"] = [x["name"] for x in SESSIONS if x["name"] in index["sessions"]]
+        index["order"] = [x["name"] for x in sessions if x["name"] in index["sessions"]]
         index_path.write_text(json.dumps(index, indent=1))
         print(f"[{s['name']}] done in {rec['wall_s']:.0f} s ({rec['n_configurations']} configurations; skipped "
               f"{rec['skipped'] or 'nothing'})", flush=True)

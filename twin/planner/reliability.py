@@ -56,21 +56,21 @@ from twin.visibility import MapGrid, visible_from
 
 REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 # Each height path's fraction of the relief, and the registration's gains and floor, fitted on the
-# fourteen held-out geometry sessions of the default scene (docs/experiments/geometry_holdout.md:
+# sixteen held-out geometry sessions of the default scene (docs/experiments/geometry_holdout.md:
 # fibonacci, grid and thesis-subset designs of 20 to 44 configurations, at 1/4 and 1/8, processed
-# blind with the defaults; benchmarks/geometry_holdout.py, "constants fitted on all 14 sessions";
-# the range of the 14 leave-one-out folds in brackets). Every figure the file reports for a session
+# blind with the defaults; benchmarks/geometry_holdout.py, "constants fitted on all 16 sessions";
+# the range of the 16 leave-one-out folds in brackets). Every figure the file reports for a session
 # is predicted by a fold fitted without it. Earlier, on two 1/4 sessions
 # (docs/experiments/grazing_geometry.md): 0.36, 0.55 with a floor of 0.12, one gain 0.9, 0.05.
 #   - 'refined' (kept by the stereo, both refinements: 1/4): the corduroy, 0.75 texel of relief,
 #     0.266-0.289 texel of error on six sessions;
 #   - 'shallow refined' (the stereo's plane, refined by the shading: 1/4, 5 or more configurations
 #     passing) and 'shallow, low resolution': f from the samples the gate let through (normal weight
-#     w >= 0.5: f = 1 - (1 - height_err / relief) / w); the glossy shantung is gated out (w <= 0.32)
-#     on 10 of the 11 designs that could refine it and keeps its plane, 0.13 texel;
+#     w >= 0.5: f = 1 - (1 - height_err / relief) / w); the glossy shantung is gated out (w <= 0.43)
+#     on 12 of the 13 designs that could refine it and keeps its plane, 0.13 texel;
 #   - 'photometric, low resolution' and 'shallow, low resolution' (1/8: the stereo's images have
 #     0.65 px per texel, the multi-view refinement is skipped and the textures blur a texel): the
-#     corduroy 0.350-0.460 texel on six sessions (0.47-0.62 of its relief: no design covariate
+#     corduroy 0.350-0.460 texel on eight sessions (0.47-0.62 of its relief: no design covariate
 #     tried, passing count or the lights' spread, predicts it better than the mean; with the
 #     sample's map the plan forecasts it instead, LOWRES_FORECAST_GAIN below);
 #   - 'stereo' (kept, neither refinement: fibonacci 6x6 and grid 3x3 at 1/8): 0.673, 0.671 texel;
@@ -78,19 +78,20 @@ REGISTRATION_BOUND_TEXEL = 0.5   # the issue's bound: half a texel
 RELIEF_KEPT_TEXEL = 0.5          # the stereo keeps a relief above this (0.75 kept, 0.24 dropped: between)
 HEIGHT_ERROR_FRACTION = 0.37     # of a kept relief, both refinements (fit 0.372 [0.369, 0.375])
 SHALLOW_ERROR_FRACTION = 0.50    # of a relief the stereo drops, refined, normals let in (fit 0.505 [0.491, 0.514])
-POSE_FLOOR_TEXEL = 0.024         # (fit 0.024 [0.018, 0.027])
+POSE_FLOOR_TEXEL = 0.021         # (fit 0.021 [0.016, 0.024])
 STEREO_ERROR_FRACTION = 0.90     # kept, neither refinement (fit 0.900 [0.899, 0.901])
-LOWRES_ERROR_FRACTION = 0.53     # kept, photometric under a pixel per texel (fit 0.530 [0.513, 0.543])
-LOWRES_SHALLOW_ERROR_FRACTION = 0.72  # shallow, photometric under a pixel per texel (fit 0.724 [0.687, 0.737])
+LOWRES_ERROR_FRACTION = 0.53     # kept, photometric under a pixel per texel, no map (fit 0.534 [0.522, 0.544])
+LOWRES_SHALLOW_ERROR_FRACTION = 0.72  # shallow, photometric under a pixel per texel (fit 0.719 [0.692, 0.728])
 # ... where the plan has the sample's height map (`rigtwin plan --scene`): the kept relief's error on the
 # 'photometric, low resolution' path is this gain times pipeline.height_forecast.forecast_height_error,
 # the process stage's own photometric steps on Lambertian textures of the map rectified at the plane
 # (each view's parallax, the lights' shadows, the blur) from the design's passing configurations: the
 # design, not the relief alone, sets it (the corduroy 0.350 / 0.348 texel on thesis24r_e8_s8's design
 # rendered with two seeds, 0.460 on thesis30r_e8_s4's). The renders carry more (sheen, noise, the
-# real resampling) than the forecast: the gain, fitted on the six 1/8 sessions (fit 1.117 [1.097, 1.134];
-# held out, their height predicted to 5.9 % RMS, -9 % to +10 %; the fraction's 11.8 %, -17 % to +16 %).
-LOWRES_FORECAST_GAIN = 1.12
+# real resampling) than the forecast: the gain, fitted on the eight 1/8 sessions that refine it (fit 1.126
+# [1.114, 1.140]; held out, their height predicted to 5.4 % RMS, -8 % to +11 %; the fraction's 10.2 %,
+# -15 % to +16 %).
+LOWRES_FORECAST_GAIN = 1.13
 # kept, the multi-view refinement alone (no design of the set): its 1.31 px per texel measurement on
 # the corduroy before the photometric refinement existed (pipeline.mvs_refine: 0.469 of 0.747 texel)
 MULTIVIEW_ERROR_FRACTION = 0.63
@@ -104,7 +105,7 @@ HEIGHT_BOUND_TEXEL = 0.3         # issue 38's bound on a sample's height RMS: th
 # elevation where relief / tan e = 1 texel: it gave views along the corduroy's ridges, which hide
 # nothing, the hidden views' gain); per view, the refined corduroy's registration follows it to 5.1 %
 # RMS (log ratio; with F = 1 15.8 %, the step 7.2 %), the other samples' to 9.4 % (10.8 %, 9.6 %).
-REGISTRATION_GAIN = 1.03         # (fit 1.032 [1.024, 1.037])
+REGISTRATION_GAIN = 1.03         # (fit 1.030 [1.023, 1.033])
 # ... where both refinements worked on a kept relief (the corduroy at 1/4): they recover what the views
 # see, and the error left is where none does. 'multi-view' alone (no session) is taken as such.
 REGISTRATION_GAIN_REFINED = 0.95  # (fit 0.952 [0.940, 0.965])
@@ -113,10 +114,11 @@ FULLY_REFINED_PATHS = ("refined", "multi-view")
 # How far the reliable elevation predicted for a sample on each path lay from the measured one on the
 # held-out sessions (benchmarks/geometry_holdout.py, "Held-out gap per height path", given the gloss
 # gate's outcome): the 90th percentile, deg. Where no held-out sample took a path, None.
-PREDICTION_SPREAD_DEG = {"refined": 2.4, "multi-view": None, "photometric, low resolution": 4.7, "stereo": 1.3,
-                         "shallow refined": 2.0, "shallow, low resolution": 2.5, "plane": 0.7}
-# ... on FORECAST_PATHS where the height forecast replaced the fraction (its held-out gaps)
-PREDICTION_SPREAD_FORECAST_DEG = 3.3
+# 'photometric, low resolution' is the fraction's (a plan without the sample's map; third round, 14 sessions).
+PREDICTION_SPREAD_DEG = {"refined": 2.4, "multi-view": None, "photometric, low resolution": 4.7, "stereo": 1.1,
+                         "shallow refined": 2.0, "shallow, low resolution": 2.5, "plane": 0.6}
+# ... on FORECAST_PATHS where the height forecast replaced the fraction (8 samples, max 3.6 deg)
+PREDICTION_SPREAD_FORECAST_DEG = 2.8
 # each path's constant (None: the plane, whose error is the relief itself)
 PATH_CONSTANT = {"refined": "HEIGHT_ERROR_FRACTION", "multi-view": "MULTIVIEW_ERROR_FRACTION",
                  "photometric, low resolution": "LOWRES_ERROR_FRACTION", "stereo": "STEREO_ERROR_FRACTION",
