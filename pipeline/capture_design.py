@@ -139,7 +139,7 @@ def plan_design_report(configurations, rig, reliefs: dict | None = None, names: 
 
 
 def height_forecasts(configurations, rig, reliefs: dict | None, spacing: float, design, shapes: dict | None,
-                     scale: float = 1.0, demosaic: str = ProcessOptions.demosaic,
+                     scale: float = 1.0, *, demosaic: str = ProcessOptions.demosaic,
                      lam: float = ProcessOptions.height_refine_lambda) -> dict:
     """{slot: pipeline.height_forecast.forecast_height_error} for each slot of ``reliefs`` whose
     path on ``design`` is one of twin.planner.reliability.FORECAST_PATHS and whose height map
