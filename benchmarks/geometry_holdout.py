@@ -277,7 +277,11 @@ def session_design(out: Path, rec: dict, rig, spacing: float) -> tuple:
     """(Design, record, {configuration id: view_dir}) of a session from its plan's directions of
     the configurations it captured and its scale (pipeline.capture_design: what `rigtwin plan
     --capture-scale` would say)."""
-    cfgs, scale = session_configurations(out, rec)
+    return design_of(*session_configurations(out, rec), rig, spacing)
+
+
+def design_of(cfgs: list, scale: float, rig, spacing: float) -> tuple:
+    """``session_design`` of a session's configurations (plan.json dicts) and image scale."""
     design, design_rec = capture_design([c["light_dir"] for c in cfgs], [c["view_dir"] for c in cfgs], rig, spacing,
                                         scale)
     return design, design_rec, {c["id"]: c["view_dir"] for c in cfgs}
@@ -298,9 +302,10 @@ def load(out: Path, names=None) -> list:
         if not ev_path.exists():
             continue
         ev = json.loads(ev_path.read_text())
-        design, design_rec, view_dirs = session_design(out, rec, rig, spacing)
+        cfgs, scale = session_configurations(out, rec)  # the plan read once per session
+        design, design_rec, view_dirs = design_of(cfgs, scale, rig, spacing)
         samples = sample_records(ev, relief, shapes, view_dirs)
-        forecasts = session_forecasts(*session_configurations(out, rec), rig, spacing, design, shapes)
+        forecasts = session_forecasts(cfgs, scale, rig, spacing, design, shapes)
         for smp in samples:
             smp["curve"] = [list(map(float, x)) for x in shapes[smp["name"]].curve()]
             smp["forecast"] = forecasts.get(smp["name"])

@@ -152,11 +152,10 @@ def height_forecasts(configurations, rig, reliefs: dict | None, spacing: float, 
         return out
     blur = image_blur_texel2(image_blur_var_px(rig.camera, max(1, int(round(rig.camera.width_px * scale))), demosaic),
                              nominal_px_per_texel(rig, spacing, scale))
+    lights, views = [c.light_dir for c in configurations], [c.view_dir for c in configurations]
     for slot in todo:
         shape = shapes[slot]
-        h = resample_to_texels(shape.height_m, shape.pixel_m, spacing)
-        f = forecast_height_error(h, [c.light_dir for c in configurations], [c.view_dir for c in configurations],
-                                  blur, lam)
+        f = forecast_height_error(resample_to_texels(shape.height_m, shape.pixel_m, spacing), lights, views, blur, lam)
         if f is not None:
             out[slot] = f
     return out
