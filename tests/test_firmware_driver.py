@@ -4,6 +4,7 @@ import dataclasses
 import math
 import time
 
+import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 
@@ -18,6 +19,15 @@ TIME_SCALE = 10.0  # virtual (servo) seconds per real second
 def emu(rig):
     with Emulator(rig, time_scale=TIME_SCALE) as e:
         yield e
+
+
+@pytest.fixture
+def patient_sdk(monkeypatch):
+    """The SDK's packet timeout (2 x its LATENCY_TIMER of 16 ms + 2 ms) widened to 2 x 100 ms, for
+    the tests that check a fault-free bus: the emulator's servos answer from a thread of this
+    process, and on CI's loaded 2-core host that thread missed the 34 ms window in 4 of 12 polls
+    (2026-12-25), each a retry the driver counts. The fault tests keep the SDK's own timeout."""
+    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)
 
 
 def connect(rig, emu, **kw):
@@ -144,7 +154,7 @@ def test_goals_checked_against_rig_limits(rig, emu):
     bus.close()
 
 
-def test_tracking_reaches_goal_within_one_tick(rig, emu):
+def test_tracking_reaches_goal_within_one_tick(rig, patient_sdk, emu):
     bus = connect(rig, emu, profile_margin=1.2)  # a jump to a far goal: the backstop profile moves it
     st = bus.read_state()
     assert np.allclose(st.q, rig.home, atol=2 * math.pi / 4096 / 10)
@@ -175,10 +185,11 @@ def test_tracking_reaches_goal_within_one_tick(rig, emu):
     assert np.all((prof >= want - 1e-12) & (prof < want + unit)), (prof, want)
     assert np.all(prof > 0.5 * rig.vel)
     # the emulator injects no faults, but its servos answer from a thread of this process, and a
-    # reply now and then misses the SDK's window: one retry of a polling Sync Read in 2 of 18 runs of
-    # this test alone on an idle 2-core machine (15-47 polls a run; 2026-12-18), one in a fresh-clone
-    # suite. The driver retries that (at most 2 per transaction); a lossy bus would retry every poll,
-    # so the bound is a quarter of the polls (and 2 where a loaded host leaves few polls)
+    # reply now and then missed the SDK's own 34 ms window: one retry of a polling Sync Read in 2 of
+    # 18 runs of this test alone on an idle 2-core machine (15-47 polls a run; 2026-12-18), 4 of 12
+    # polls on CI (2026-12-25); the window is now 202 ms (patient_sdk). The driver retries a miss
+    # (at most 2 per transaction); a lossy bus would retry every poll, so the bound is a quarter of
+    # the polls (and 2 where a loaded host leaves few polls)
     assert bus.stats["retries"] <= max(2, polls // 4), (bus.stats, polls)
     bus.close()
 
