@@ -74,7 +74,10 @@ def test_views_across_the_ridges_recover_less_of_them_than_views_along_them():
     f_along, f_across, f_steep = (forecast_height_error(h, LIGHTS, v, 0.3) for v in (along, across, steep))
     rms = float(h.std())
     assert f_along < f_across and f_steep < f_across
-    assert 0 < f_along < rms and f_across < 1.5 * rms
+    # the 45 deg views shift the shading across the ridges by at most their amplitude (1 texel) of a
+    # 12-texel period, 30 deg of phase: an error of |1 - exp(i pi / 6)| = 0.52 of the relief at the
+    # peaks and less elsewhere (measured 0.38 of it, along 0.25, steep 0.28; 2026-12-25)
+    assert 0 < f_along < rms and f_across < 0.52 * rms
     # the same inputs give the same figure
     assert forecast_height_error(h, LIGHTS, across, 0.3) == f_across
     # more blur, less of the relief's slopes survive (the deblur's gain is bounded)
