@@ -321,7 +321,7 @@ def test_emulated_servos_report_their_stop_error(rig, rng):
     assert all(sv.stop_error is not None for sv in emu.servos.values())
 
 
-@pytest.mark.slow  # a small session shot (3 target views, 2 reference stacks, 4 configurations): 160 s at load 15
+@pytest.mark.slow  # a small session shot (3 target views, 4 reference stacks, 4 configurations): 160 s at load 15
 def test_drift_references_measure_the_leds_gain(tmp_path, plan_dir):
     """A session with drift-reference stops (a grey LED drift: a 20 % warm-up of 2 min and
     -1 %/h, the same in every channel): pipeline.drift measures each stop's gain against the
@@ -342,7 +342,9 @@ def test_drift_references_measure_the_leds_gain(tmp_path, plan_dir):
     ref_plan = tmp_path / "plan"
     shutil.copytree(plan_dir, ref_plan)
     plan = json.loads((plan_dir / "plan.json").read_text())
-    (ref_plan / "plan.json").write_text(json.dumps(add_drift_references(plan, 120.0)))
+    # a stop every 120 s, in the warm-up too (its default 900 s would leave one stop, the last, in
+    # this 11-minute plan): 4 stops, all shot after the 4 configurations at their plan times
+    (ref_plan / "plan.json").write_text(json.dumps(add_drift_references(plan, 120.0, warmup_every_s=120.0)))
     led = {"warmup": 0.2, "warmup_tau_s": 120, "rate_rgb_per_h": [-0.01] * 3}
     path = tmp_path / "scene.yaml"
     path.write_text(yaml.safe_dump(_scene_dict({"led": led})))
@@ -363,6 +365,7 @@ def test_drift_references_measure_the_leds_gain(tmp_path, plan_dir):
     want = [1.0] + [g(r) / g("spectralon") for r in refs]
     assert np.allclose(np.asarray(d["reference_gains"]), np.asarray(want)[:, None], atol=1.2e-2)
     assert abs(want[-1] - 1) > 0.02  # the drift is there to be measured
-    for u in sess.configurations:
-        assert np.allclose(d["gains"][str(u.id)], np.interp(t[u.id], d["times_s"], np.asarray(d["reference_gains"])[:, 0]),
-                           atol=1e-12)
+    rg = np.asarray(d["reference_gains"])
+    for u in sess.configurations:  # each channel its own stops' gains, linear in time
+        want_u = [np.interp(t[u.id], d["times_s"], rg[:, c]) for c in range(3)]
+        assert np.allclose(d["gains"][str(u.id)], want_u, atol=1e-12)
