@@ -16,7 +16,8 @@ is a late reply. A full garbage collection is such a pause (346 ms for the test 
 objects, 9x the SDK's 38 ms packet timeout; CI saw a sync read time out). While an emulator
 runs, the heap that existed at its start() is frozen (gc.freeze: collections skip it); it is
 unfrozen when the last running emulator stops (which also releases anything the host itself
-froze meanwhile).
+froze meanwhile). The SDK busy-waits for replies, so the GIL's switch interval is cut to
+SWITCH_INTERVAL_S meanwhile (restored after the last one).
 
 Faults: firmware_bridge.faults (FaultSpec, the kinds and their keys). The servo itself (control
 table, motion, the firmware's checks): firmware_bridge.emulated_servo; this module is the bus:
@@ -28,6 +29,7 @@ import gc
 import heapq
 import os
 import select
+import sys
 import termios
 import threading
 import time
@@ -43,17 +45,31 @@ from firmware_bridge.faults import COMM_FAULTS, FAULT_KINDS, HW_FAULT_BITS, Emul
 # Assumption (not in the e-manual), kept as a named, documented constant.
 REBOOT_S = 0.5  # virtual seconds a servo stays mute after a Reboot or Factory Reset instruction
 
-_RUNNING = [0]  # emulators started and not stopped in this process (the heap is frozen while > 0)
+# The GIL's switch interval while an emulator runs (s; Python's default 5 ms). The SDK waits for a
+# status packet by polling readPort in a loop that never sleeps, so the emulator's thread gets the
+# GIL only when the interpreter forces a switch, once per interval, and one reply takes several
+# (select, read, answer, write): 5 ms each gave first pings of 18-36 ms in a fresh process, over the
+# SDK's 34 ms window in 8 of 20 runs of a CRC test (2026-12-25); at 0.5 ms they took <= 0.8 ms.
+SWITCH_INTERVAL_S = 5e-4
+_RUNNING = [0, None]  # emulators started and not stopped in this process; the host's switch interval
 _RUNNING_LOCK = threading.Lock()
 
 
 def _count_running(delta: int):
+    """While > 0 emulators run: the heap frozen (gc.freeze) and the GIL's switch interval
+    SWITCH_INTERVAL_S; both restored when the last one stops."""
     with _RUNNING_LOCK:
         _RUNNING[0] += delta
         if delta > 0:
             gc.freeze()  # no collect first: garbage of the moment waits for the unfreeze
+            if _RUNNING[0] == 1:
+                _RUNNING[1] = sys.getswitchinterval()
+                sys.setswitchinterval(min(SWITCH_INTERVAL_S, _RUNNING[1]))
         elif _RUNNING[0] == 0:
             gc.unfreeze()
+            if _RUNNING[1] is not None:
+                sys.setswitchinterval(_RUNNING[1])
+                _RUNNING[1] = None
 
 
 _TERMIOS_BAUD = {getattr(termios, f"B{b}"): b for b in ct.BAUD_RATES.values() if hasattr(termios, f"B{b}")}

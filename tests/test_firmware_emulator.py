@@ -20,6 +20,7 @@ from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, Group
                            GroupSyncWrite, PacketHandler, PortHandler)
 
 from firmware_bridge import control_table as ct
+from firmware_bridge import emulator
 from firmware_bridge import protocol as p
 from firmware_bridge.emulator import REBOOT_S, Emulator, EmulatorError, FaultSpec, profile_step
 
@@ -180,17 +181,21 @@ def test_status_return_level(bus):
     assert COMM_SUCCESS in [ph.ping(port, 3)[1] for _ in range(3)]
 
 
-def test_heap_frozen_while_an_emulator_runs():
+def test_heap_frozen_and_gil_switched_often_while_an_emulator_runs():
     """The servos answer from a thread of this process: a full collection would stall them past
-    the SDK's timeout, so the heap is frozen from the first start() to the last stop()."""
+    the SDK's timeout, so the heap is frozen from the first start() to the last stop(); the SDK
+    busy-waits for their replies, so the GIL's switch interval is cut meanwhile, then restored."""
     assert gc.get_freeze_count() == 0, "frozen before: an earlier test left an emulator running"
+    host = sys.getswitchinterval()
+    fast = min(emulator.SWITCH_INTERVAL_S, host)
     with Emulator(BUS[:1]):
         n = gc.get_freeze_count()
-        assert n > 0
+        assert n > 0 and sys.getswitchinterval() == pytest.approx(fast)
         with Emulator(BUS[1:2]):
             assert gc.get_freeze_count() >= n
         assert gc.get_freeze_count() >= n  # the first one still runs
-    assert gc.get_freeze_count() == 0
+        assert sys.getswitchinterval() == pytest.approx(fast)
+    assert gc.get_freeze_count() == 0 and sys.getswitchinterval() == host
     emu = Emulator(BUS[:1])
     emu.stop()  # never started: nothing to unfreeze, the count stays at zero
     emu.start()
