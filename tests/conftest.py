@@ -1,5 +1,6 @@
 import os
 
+import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 
@@ -50,3 +51,14 @@ def jit_mi():
     if v.startswith("scalar"):
         pytest.skip("the btf kernel needs a JIT variant (no CUDA, no libLLVM >= 16 here)")
     return R.use_variant(v)
+
+
+@pytest.fixture
+def patient_sdk(monkeypatch):
+    """The SDK's packet timeout (2 x its LATENCY_TIMER of 16 ms + 2 ms) widened to 2 x 100 ms, for
+    the tests that check a fault-free emulated bus: the emulator's servos answer from a thread of
+    this process, and on a loaded 2-core host that thread misses the 34 ms window now and then (a
+    fresh clone's `make test` lost two status packets so; CI's tracking test 4 of 12 polls,
+    2026-12-25), each a retry or a late reply. A missing servo still times out, in 202 ms; the
+    fault tests keep the SDK's own timeout."""
+    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)

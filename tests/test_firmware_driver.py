@@ -4,7 +4,6 @@ import dataclasses
 import math
 import time
 
-import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 
@@ -19,15 +18,6 @@ TIME_SCALE = 10.0  # virtual (servo) seconds per real second
 def emu(rig):
     with Emulator(rig, time_scale=TIME_SCALE) as e:
         yield e
-
-
-@pytest.fixture
-def patient_sdk(monkeypatch):
-    """The SDK's packet timeout (2 x its LATENCY_TIMER of 16 ms + 2 ms) widened to 2 x 100 ms, for
-    the tests that check a fault-free bus: the emulator's servos answer from a thread of this
-    process, and on CI's loaded 2-core host that thread missed the 34 ms window in 4 of 12 polls
-    (2026-12-25), each a retry the driver counts. The fault tests keep the SDK's own timeout."""
-    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)
 
 
 def connect(rig, emu, **kw):

@@ -13,7 +13,6 @@ import sys
 import time
 from pathlib import Path
 
-import dynamixel_sdk.port_handler
 import numpy as np
 import pytest
 from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead, GroupSyncRead,
@@ -37,13 +36,9 @@ def open_sdk(emu, baud=57600):
 
 
 @pytest.fixture
-def bus(monkeypatch):
-    """Four servos, factory settings (position mode, 57600 bit/s), 10x virtual time. The SDK's
-    packet timeout (2 x its LATENCY_TIMER of 16 ms + 2 ms) is widened to 2 x 100 ms: these tests
-    check what the servos answer, and on a loaded 2-core host the emulator's thread can miss
-    34 ms (a fresh clone's `make test` lost two status packets so, the next read taking the late
-    one); a missing servo still times out, in 202 ms."""
-    monkeypatch.setattr(dynamixel_sdk.port_handler, "LATENCY_TIMER", 100)
+def bus(patient_sdk):
+    """Four servos, factory settings (position mode, 57600 bit/s), 10x virtual time; the SDK's
+    packet timeout widened (conftest's patient_sdk): these tests check what the servos answer."""
     with Emulator(BUS, time_scale=10.0) as emu:
         port, ph = open_sdk(emu)
         yield emu, port, ph
